@@ -1,0 +1,41 @@
+"""The ``vplan`` typer app: every command parses, calls the core through ``vplan_cli.io``, reports.
+
+Heavy modules (roboticstoolbox, OpenCV, matplotlib, rosbags) are imported inside the
+commands that need them, never at start-up.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from vplan_cli.cli import stages
+
+app = typer.Typer(
+    name="vplan",
+    help="Uncalibrated image-space path planning and visual servoing with a fixed camera.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+app.command("simulate")(stages.simulate)
+app.command("reconstruct")(stages.reconstruct)
+app.command("plan")(stages.plan)
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", help="Print the version and exit.")] = False,
+) -> None:
+    """Uncalibrated image-space path planning and visual servoing with a fixed camera."""
+    if version:
+        from vplan_cli import __version__
+
+        typer.echo(__version__)
+        raise typer.Exit(0)
+
+
+__all__ = ["Path", "app"]

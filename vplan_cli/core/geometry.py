@@ -1,0 +1,88 @@
+"""Small geometric helpers: skew matrices, rigid transforms, projection, normalisation."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.errors import DegenerateGeometryError
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """``[a]x`` of §3, for a (3,) vector or a stack (..., 3)."""
+    a = np.asarray(a, dtype=float)
+    out = np.zeros((*a.shape[:-1], 3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -a[..., 2], a[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = a[..., 2], -a[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -a[..., 1], a[..., 0]
+    return out
+
+
+def transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The 4x4 matrix of rotation R and translation t."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    return transform(R.T, -R.T @ t)
+
+
+def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (rad)."""
+    return np.asarray(Rotation.from_rotvec(rotvec).as_matrix())
+
+
+def orthonormalise(R: np.ndarray) -> np.ndarray:
+    """The rotation nearest R in the Frobenius norm (SVD), det +1."""
+    U, _, Vt = np.linalg.svd(R)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return np.asarray(U @ D @ Vt)
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Geodesic angle of a rotation matrix (rad)."""
+    return float(np.linalg.norm(Rotation.from_matrix(orthonormalise(R)).as_rotvec()))
+
+
+def homogeneous(uv: np.ndarray) -> np.ndarray:
+    """(..., 2) pixels to (..., 3) homogeneous points with last coordinate 1."""
+    return np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1)
+
+
+def dehomogenise(w: np.ndarray) -> np.ndarray:
+    """``u = w1/w3, v = w2/w3`` (eq. 29) for (..., 3) vectors."""
+    return w[..., :2] / w[..., 2:3]
+
+
+def project(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels and depths of camera-frame points, ``z p = K X`` (eq. 8), skew included.
+
+    Raises:
+        DegenerateGeometryError: a point is not in front of the camera.
+    """
+    w = points_cam @ K.T
+    z = w[..., 2]
+    if np.any(z <= 0):
+        msg = f"{int(np.sum(z <= 0))} feature point(s) are behind the camera"
+        raise DegenerateGeometryError(msg)
+    return dehomogenise(w), z
+
+
+def normalising_similarity(uv: np.ndarray) -> np.ndarray:
+    """Hartley's conditioning similarity: centroid to the origin, mean distance sqrt(2).
+
+    Args:
+        uv: (M, 2) pixel coordinates (all images together).
+
+    Returns:
+        T (3x3) with last row [0, 0, 1], so that depths are unchanged: ``z (T p) = T (z p)``.
+    """
+    centre = uv.mean(axis=0)
+    spread = float(np.linalg.norm(uv - centre, axis=1).mean())
+    s = np.sqrt(2.0) / spread if spread > 0 else 1.0
+    return np.array([[s, 0.0, -s * centre[0]], [0.0, s, -s * centre[1]], [0.0, 0.0, 1.0]])

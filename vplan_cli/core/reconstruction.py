@@ -1,0 +1,420 @@
+"""Projective reconstruction from the four learning images (paper §2.1–2.3).
+
+All linear systems are solved in Hartley-normalised pixel coordinates ``T p``
+(one similarity for every image, so that ``z (T p) = T (z p)`` keeps the depths
+and eq. (10) keeps its form with ``T G T^-1`` and ``T g``); the results are
+returned in pixels. Depths are known up to one scale, fixed by ``mean(z0) = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from vplan_cli.core.geometry import dehomogenise, homogeneous, normalising_similarity
+from vplan_cli.errors import DegenerateGeometryError, InputError
+
+Center = Literal["paper", "centroid", "origin"]
+CENTERS: tuple[Center, ...] = ("centroid", "origin", "paper")
+DEFAULT_CENTER: Center = "centroid"
+
+MIN_POINTS = 6
+"""Eq. (23)/(24) have ``N + 12`` unknowns and ``3N`` equations: ``N >= 6``."""
+
+RANK_TOL = 1e-9
+"""A singular value below this fraction of the largest counts as zero."""
+
+NULL_GAP_MIN = 3.0
+"""The null vector must be this much better determined than the next direction."""
+
+MIN_ROTATION_DEG = 1.0
+"""A learning rotation below this angle does not define an axis."""
+
+MIN_AXES_ANGLE_DEG = 5.0
+"""The two learning rotations of ``--center origin`` must have axes this far apart."""
+
+COPLANAR_TOL = 1e-6
+"""Relative smallest singular value of the centred scaled points below which they are coplanar."""
+
+
+@dataclass(frozen=True)
+class LinearFit:
+    """Diagnostics of one homogeneous linear system and of its reprojection."""
+
+    singular_values: np.ndarray
+    residual_px: np.ndarray
+
+    @property
+    def residual_rms_px(self) -> float:
+        """RMS over the points of the reprojection error (px)."""
+        return float(np.sqrt(np.mean(self.residual_px**2)))
+
+    @property
+    def residual_max_px(self) -> float:
+        """Largest reprojection error (px)."""
+        return float(np.max(self.residual_px))
+
+
+@dataclass(frozen=True)
+class RotationEstimate:
+    """``G0r`` and ``g_bar`` of one pure learning rotation (eq. 22–23), normalised space."""
+
+    G: np.ndarray
+    g_bar: np.ndarray
+    depths: np.ndarray
+    angle_rad: float
+    eigenvalues: np.ndarray
+    axis: np.ndarray
+    point_on_axis: np.ndarray
+    axis_singular_values: np.ndarray
+    fit: LinearFit
+
+
+@dataclass(frozen=True)
+class ProjectiveReconstruction:
+    """The projective motion parameters of eq. (10), in pixels, and how well they were fixed."""
+
+    ids: np.ndarray
+    center: Center
+    initial_points: np.ndarray
+    desired_points: np.ndarray
+    initial_depths: np.ndarray
+    desired_depths: np.ndarray
+    G01: np.ndarray
+    g0: np.ndarray
+    g01: np.ndarray
+    normalisation: np.ndarray
+    rotation_angle_rad: float
+    G01_eigenvalues: np.ndarray
+    fits: dict[str, LinearFit]
+    rotations: dict[str, RotationEstimate] = field(default_factory=dict)
+    axes_min_eigenvalue: float | None = None
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def match_ids(images: dict[str, dict[int, tuple[float, float]]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Align the images on their feature ids.
+
+    Returns:
+        The sorted ids and, per role, the (N, 2) pixels in that order.
+
+    Raises:
+        InputError: the images do not hold the same ids, or too few.
+    """
+    reference_role = next(iter(images))
+    reference = set(images[reference_role])
+    for role, points in images.items():
+        ids = set(points)
+        if ids != reference:
+            missing, extra = sorted(reference - ids), sorted(ids - reference)
+            parts = [f"ids {missing} missing" if missing else "", f"ids {extra} not in {reference_role}" if extra else ""]
+            msg = (
+                f"images.{role}: {', '.join(p for p in parts if p)}; every image must show the "
+                "same features (drop the ids that are not seen everywhere)"
+            )
+            raise InputError(msg)
+    ids = np.array(sorted(reference), dtype=int)
+    if len(ids) < MIN_POINTS:
+        msg = (
+            f"images: {len(ids)} features, need at least {MIN_POINTS} seen in every image "
+            "(eq. 23-24 have N + 12 unknowns in 3N equations)"
+        )
+        raise DegenerateGeometryError(msg)
+    aligned = {role: np.array([points[i] for i in ids], dtype=float) for role, points in images.items()}
+    return ids, aligned
+
+
+# --------------------------------------------------------------------------- linear algebra
+
+
+def _null_vector(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Right singular vector of the smallest singular value, and all singular values."""
+    _, s, Vt = np.linalg.svd(A, full_matrices=False)
+    return Vt[-1], s
+
+
+def _check_null_space(s: np.ndarray, what: str, advice: str) -> None:
+    """Refuse a homogeneous system whose null space is not one-dimensional."""
+    relative = s[-2] / s[0]
+    gap = s[-2] / max(s[-1], np.finfo(float).tiny)
+    if relative < RANK_TOL or gap < NULL_GAP_MIN:
+        msg = (
+            f"{what} (second-smallest singular value {relative:.2g} of the largest, "
+            f"{gap:.2g} times the smallest); {advice}"
+        )
+        raise DegenerateGeometryError(msg)
+
+
+def _pixel_residuals(w_model: np.ndarray, observed_px: np.ndarray, T_inv: np.ndarray) -> np.ndarray:
+    """Per-point distance (px) between the projection of normalised ``w`` and the observation."""
+    return np.asarray(np.linalg.norm(dehomogenise(w_model @ T_inv.T) - observed_px, axis=1))
+
+
+def _real_eigenvalue(G: np.ndarray) -> complex:
+    """The eigenvalue of a scaled rotation-like matrix that stands for its scale.
+
+    ``s G`` has eigenvalues ``s, s e^{±jθ}`` and determinant ``s³``: the eigenvalue
+    nearest ``cbrt(det)`` is the real one (§2.2), also when θ is near π.
+    """
+    eig = np.linalg.eigvals(G)
+    scale = np.cbrt(np.linalg.det(G))
+    return complex(eig[np.argmin(np.abs(eig - scale))])
+
+
+def _rotation_angle_from_eigenvalues(eig: np.ndarray) -> float:
+    """θ of eq. (25)/(27): the largest eigenvalue argument."""
+    return float(np.max(np.abs(np.angle(eig))))
+
+
+# --------------------------------------------------------------------------- §2.1
+
+
+def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Depths ``Z0, Zt`` up to scale from a pure translation, eq. (18)–(21).
+
+    Args:
+        p0: (N, 3) normalised homogeneous points of the initial image.
+        pt: (N, 3) the same points after the pure translation.
+
+    Returns:
+        ``z0`` (mean 1), ``zt``, the virtual translation ``g0^t`` of eq. (18), the singular values.
+    """
+    N = len(p0)
+
+    def B(p: np.ndarray) -> np.ndarray:  # the cyclic difference matrix below eq. (21)
+        out = np.zeros((3 * N, N))
+        for k in range(N):
+            out[3 * k : 3 * k + 3, k] = p[k]
+            out[3 * k : 3 * k + 3, (k + 1) % N] = -p[(k + 1) % N]
+        return out
+
+    A = np.hstack([B(pt), -B(p0)])
+    x, s = _null_vector(A)
+    _check_null_space(
+        s,
+        "translated: the learning translation does not fix the depths",
+        "translate the end-effector farther (and not along the line of sight) between the "
+        "initial and translated images",
+    )
+    zt, z0 = x[:N], x[N:]
+    scale = z0.mean()
+    zt, z0 = zt / scale, z0 / scale
+    if np.any(z0 <= 0) or np.any(zt <= 0):
+        msg = (
+            "translated: depths of mixed sign; the translated image is not a pure translation "
+            "of the initial one, or the ids do not match between them"
+        )
+        raise DegenerateGeometryError(msg)
+    g_t = np.mean(zt[:, None] * pt - z0[:, None] * p0, axis=0)
+    return z0, zt, g_t, s
+
+
+# --------------------------------------------------------------------------- §2.2, §2.3
+
+
+def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``G, b, z`` with ``z_i p_i = G w_i + b``, eq. (23) and (24), normalised to eigenvalue one.
+
+    Args:
+        w0: (N, 3) scaled initial points ``z_i^0 p_i^0`` (normalised space).
+        p: (N, 3) normalised homogeneous points of the moved image.
+        role: the image's role, for messages.
+
+    Returns:
+        ``G`` (3x3) with real eigenvalue 1, ``b`` (3,), depths ``z`` (N,), singular values.
+    """
+    N = len(w0)
+    centre = w0.mean(axis=0)
+    wc = w0 - centre  # conditioning only: b is moved back below
+    A = np.zeros((3 * N, 12 + N))
+    for r in range(3):
+        A[r::3, 3 * r : 3 * r + 3] = wc
+        A[r::3, 9 + r] = 1.0
+    A[np.arange(3 * N), 12 + np.repeat(np.arange(N), 3)] = -p.ravel()
+    x, s = _null_vector(A)
+    if s[-2] / s[0] < RANK_TOL or s[-2] < NULL_GAP_MIN * s[-1]:
+        spread = np.linalg.svd(wc, compute_uv=False)
+        if spread[-1] / spread[0] < max(COPLANAR_TOL, 10 * s[-1] / s[0]):
+            msg = (
+                f"features are coplanar (smallest spread {spread[-1] / spread[0]:.2g} of the "
+                "largest): the projective motion is not defined; use a non-coplanar set of "
+                "at least 6 features"
+            )
+            raise DegenerateGeometryError(msg)
+    _check_null_space(
+        s,
+        f"{role}: the motion to this image is not determined",
+        "check that the features are not coplanar and that the ids match the initial image",
+    )
+    G, b, z = x[:9].reshape(3, 3), x[9:12], x[12:]
+    alpha = _real_eigenvalue(G).real
+    if abs(alpha) < np.finfo(float).eps:
+        msg = f"{role}: the projective motion has no real eigenvalue to normalise by"
+        raise DegenerateGeometryError(msg)
+    G, b, z = G / alpha, b / alpha, z / alpha
+    if np.any(z <= 0):
+        msg = (
+            f"{role}: depths of mixed sign; this image is not a rigid motion of the initial "
+            "one, or the ids do not match"
+        )
+        raise DegenerateGeometryError(msg)
+    return G, b - G @ centre, z, s
+
+
+def virtual_image_point(G0r: np.ndarray, g_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Solve ``(I - G0r) g0 = g_bar`` by SVD with κ = 0 (§2.2).
+
+    ``I - G0r`` is singular along the rotation axis: the solutions form the line
+    ``g0 + κ axis``; κ = 0 is the point of that line nearest the origin.
+
+    Returns:
+        The κ = 0 point, the axis direction (unit), the singular values of ``I - G0r``.
+    """
+    U, s, Vt = np.linalg.svd(np.eye(3) - G0r)
+    g = U.T @ g_bar
+    g0 = Vt.T @ np.array([g[0] / s[0], g[1] / s[1], 0.0])
+    return g0, Vt[2], s
+
+
+def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarray, pr_px: np.ndarray) -> RotationEstimate:
+    """``G0r``, ``g_bar`` and the axis line of one pure learning rotation (eq. 22–23).
+
+    The κ = 0 point is taken in scaled pixel space, as the paper does.
+
+    Raises:
+        DegenerateGeometryError: the rotation is too small to define an axis.
+    """
+    G, g_bar, z, s = projective_motion(w0, pr, role)
+    eig = np.linalg.eigvals(G)
+    angle = _rotation_angle_from_eigenvalues(eig)
+    if np.degrees(angle) < MIN_ROTATION_DEG:
+        msg = (
+            f"{role}: the learning rotation of {np.degrees(angle):.3g} deg is too small to define "
+            f"an axis; rotate the end-effector by more than {MIN_ROTATION_DEG:g} deg "
+            "(20-40 deg works well), or use --center centroid, which needs no rotation"
+        )
+        raise DegenerateGeometryError(msg)
+    T = np.linalg.inv(T_inv)
+    g0_px, axis_px, s_axis = virtual_image_point(T_inv @ G @ T, T_inv @ g_bar)
+    axis = T @ axis_px
+    residual = _pixel_residuals(w0 @ G.T + g_bar, pr_px, T_inv)
+    return RotationEstimate(
+        G=G,
+        g_bar=g_bar,
+        depths=z,
+        angle_rad=angle,
+        eigenvalues=eig,
+        axis=axis / np.linalg.norm(axis),
+        point_on_axis=T @ g0_px,
+        axis_singular_values=s_axis,
+        fit=LinearFit(s, residual),
+    )
+
+
+def axes_intersection(first: RotationEstimate, second: RotationEstimate) -> tuple[np.ndarray, float]:
+    """Least-squares intersection of the two rotation axis lines (``--center origin``).
+
+    Minimises the summed squared distance to both lines ``a_k + λ d_k``:
+    ``Σ (I - d d^T) x = Σ (I - d d^T) a``. The smallest eigenvalue of the matrix is
+    ``1 - |cos φ|`` for axes at angle φ.
+
+    Raises:
+        DegenerateGeometryError: the axes are (nearly) parallel.
+    """
+    M = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for est in (first, second):
+        P = np.eye(3) - np.outer(est.axis, est.axis)
+        M += P
+        rhs += P @ est.point_on_axis
+    lam = np.linalg.eigvalsh(M)
+    if lam[0] < 1 - np.cos(np.radians(MIN_AXES_ANGLE_DEG)):
+        angle = np.degrees(np.arccos(np.clip(1 - lam[0], -1, 1)))
+        msg = (
+            f"rotated2: its axis is {angle:.3g} deg from the axis of rotated (smallest eigenvalue "
+            f"{lam[0]:.2g}); rotate about an axis at least {MIN_AXES_ANGLE_DEG:g} deg away "
+            "(ideally perpendicular)"
+        )
+        raise DegenerateGeometryError(msg)
+    return np.linalg.solve(M, rhs), float(lam[0])
+
+
+# --------------------------------------------------------------------------- the whole of §2.1–2.3
+
+
+def required_roles(center: Center) -> tuple[str, ...]:
+    """The images a centre needs."""
+    base = ("initial", "translated", "desired")
+    return {"centroid": base, "paper": (*base, "rotated"), "origin": (*base, "rotated", "rotated2")}[center]
+
+
+def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Center = DEFAULT_CENTER) -> ProjectiveReconstruction:
+    """Recover ``G01``, ``g0``, ``g01`` and the depths of eq. (10) from the learning images.
+
+    Args:
+        images: per role, a map id -> (u, v) in pixels. Roles beyond those the centre
+            needs (``required_roles``) are ignored.
+        center: which point of the end-effector the plan moves in a straight line:
+            ``paper`` (κ = 0 on the learning rotation axis, §2.2), ``centroid`` (the
+            features' centroid), ``origin`` (the end-effector origin, from two rotations).
+
+    Raises:
+        InputError: a needed image is missing, ids differ, or the geometry is degenerate.
+    """
+    for role in required_roles(center):
+        if role not in images:
+            alt = " (or use --center centroid, which needs no rotation image)" if center != "centroid" else ""
+            raise InputError(f"images.{role}: missing; --center {center} needs it{alt}")
+    used = {r: images[r] for r in required_roles(center)}
+    ids, px = match_ids(used)
+    T = normalising_similarity(np.vstack(list(px.values())))
+    T_inv = np.linalg.inv(T)
+    p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
+
+    z0, zt, g_t, s_t = depths_from_translation(p["initial"], p["translated"])
+    w0 = z0[:, None] * p["initial"]
+    fits = {"translated": LinearFit(s_t, _pixel_residuals(w0 + g_t, px["translated"], T_inv))}
+
+    G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")
+    fits["desired"] = LinearFit(s1, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv))
+
+    rotations: dict[str, RotationEstimate] = {}
+    for role in ("rotated", "rotated2"):
+        if role in px:
+            rotations[role] = rotation_estimate(w0, p[role], role, T_inv, px[role])
+            fits[role] = rotations[role].fit
+
+    axes_eig = None
+    if center == "centroid":
+        g0 = w0.mean(axis=0)
+    elif center == "paper":
+        g0 = rotations["rotated"].point_on_axis
+    else:
+        g0, axes_eig = axes_intersection(rotations["rotated"], rotations["rotated2"])
+
+    # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
+    g_bar01 = b01 + G01 @ g0
+    g01 = g_bar01 - g0
+    eig = np.linalg.eigvals(G01)
+    theta = _rotation_angle_from_eigenvalues(eig)
+    return ProjectiveReconstruction(
+        ids=ids,
+        center=center,
+        initial_points=px["initial"],
+        desired_points=px["desired"],
+        initial_depths=z0,
+        desired_depths=z1,
+        G01=T_inv @ G01 @ T,
+        g0=T_inv @ g0,
+        g01=T_inv @ g01,
+        normalisation=T,
+        rotation_angle_rad=theta,
+        G01_eigenvalues=eig,
+        fits=fits,
+        rotations=rotations,
+        axes_min_eigenvalue=axes_eig,
+    )

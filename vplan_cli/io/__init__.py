@@ -1,0 +1,1 @@
+"""File models, readers and writers: everything vplan knows about files lives here."""

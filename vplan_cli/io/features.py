@@ -1,0 +1,72 @@
+"""The features file: image points of each learning image, by feature id (CONTRACT.md)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, FiniteFloat, field_validator
+
+from vplan_cli.io.common import Model
+
+Role = Literal["initial", "translated", "rotated", "desired", "rotated2"]
+ROLES: tuple[Role, ...] = ("initial", "translated", "rotated", "desired", "rotated2")
+
+
+class ImagePoint(Model):
+    """One feature in one image, in full-sensor pixel coordinates."""
+
+    id: Annotated[int, Field(ge=0)]
+    u: FiniteFloat
+    v: FiniteFloat
+
+
+class ImageFeatures(Model):
+    """The points of one image; their order is not significant."""
+
+    points: list[ImagePoint]
+
+    @field_validator("points")
+    @classmethod
+    def _unique_ids(cls, points: list[ImagePoint]) -> list[ImagePoint]:
+        seen: set[int] = set()
+        for point in points:
+            if point.id in seen:
+                msg = f"duplicate id {point.id}"
+                raise ValueError(msg)
+            seen.add(point.id)
+        return points
+
+    def as_dict(self) -> dict[int, tuple[float, float]]:
+        """Map id -> (u, v)."""
+        return {p.id: (p.u, p.v) for p in self.points}
+
+    @classmethod
+    def from_arrays(cls, ids: np.ndarray, uv: np.ndarray) -> ImageFeatures:
+        """From ids (N,) and pixel coordinates (N, 2)."""
+        return cls(
+            points=[
+                ImagePoint(id=int(i), u=float(u), v=float(v))
+                for i, (u, v) in zip(ids, uv, strict=True)
+            ]
+        )
+
+
+class Images(Model):
+    """The learning images by role. ``initial``, ``translated`` and ``desired`` are required."""
+
+    initial: ImageFeatures
+    translated: ImageFeatures
+    desired: ImageFeatures
+    rotated: ImageFeatures | None = None
+    rotated2: ImageFeatures | None = None
+
+
+class Features(Model):
+    """A features file."""
+
+    images: Images
+
+    def roles(self) -> dict[str, ImageFeatures]:
+        """The images present, by role."""
+        return {r: img for r in ROLES if (img := getattr(self.images, r)) is not None}

@@ -1,0 +1,121 @@
+"""The params file: the projective motion parameters of eq. (10) and their diagnostics."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, FiniteFloat, model_validator
+
+from vplan_cli.core.reconstruction import LinearFit, ProjectiveReconstruction
+from vplan_cli.io.common import Matrix3, Model, Vec2, Vec3
+
+Complex = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[re, im]")]
+
+
+class FitReport(Model):
+    """One linear system: its singular values and the reprojection residual of its fit."""
+
+    singular_values: list[FiniteFloat] = Field(description="descending; the last is the null space")
+    residual_rms_px: FiniteFloat
+    residual_max_px: FiniteFloat
+
+    @classmethod
+    def of(cls, fit: LinearFit) -> FitReport:
+        """From the core's :class:`LinearFit`."""
+        return cls(
+            singular_values=fit.singular_values.tolist(),
+            residual_rms_px=fit.residual_rms_px,
+            residual_max_px=fit.residual_max_px,
+        )
+
+
+class RotationReport(Model):
+    """One pure learning rotation (eq. 22–23)."""
+
+    G0r: Matrix3 = Field(description="projective rotation, pixels")
+    g_bar: Vec3 = Field(description="(I - G0r) g0, pixels")
+    angle_deg: FiniteFloat
+    eigenvalues: list[Complex]
+    axis_singular_values: Vec3 = Field(description="of I - G0r; the last is ~0 (the axis)")
+
+
+class Params(Model):
+    """A params file (``vplan reconstruct`` -> ``vplan plan``). Quantities in pixels, depths scaled."""
+
+    format: Literal["vplan.params"] = "vplan.params"
+    version: Literal[1] = 1
+    center: Literal["paper", "centroid", "origin"]
+    ids: list[Annotated[int, Field(ge=0)]] = Field(min_length=6)
+    initial_points: list[Vec2] = Field(description="observed p_i^0, pixels, in ids order")
+    desired_points: list[Vec2] = Field(description="observed p_i^1, pixels, in ids order")
+    initial_depths: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
+        description="z_i^0 up to scale (mean 1)"
+    )
+    desired_depths: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]]
+    G01: Matrix3 = Field(description="projective rotation, eq. (11)")
+    g0: Vec3 = Field(description="virtual image point of the centre, eq. (12)")
+    g01: Vec3 = Field(description="virtual epipole, eq. (13)")
+    normalisation: Matrix3 = Field(description="conditioning similarity T used by the solver")
+    rotation_angle_deg: FiniteFloat = Field(description="θ of eq. (27)")
+    G01_eigenvalues: list[Complex]
+    fits: dict[str, FitReport]
+    rotations: dict[str, RotationReport] = Field(default_factory=dict)
+    axes_min_eigenvalue: FiniteFloat | None = None
+
+    @model_validator(mode="after")
+    def _lengths(self) -> Params:
+        n = len(self.ids)
+        for name in ("initial_points", "desired_points", "initial_depths", "desired_depths"):
+            if len(getattr(self, name)) != n:
+                msg = f"{name} has {len(getattr(self, name))} entries, ids has {n}"
+                raise ValueError(msg)
+        return self
+
+    @classmethod
+    def of(cls, rec: ProjectiveReconstruction) -> Params:
+        """From the core's reconstruction."""
+        T_inv = np.linalg.inv(rec.normalisation)
+        T = rec.normalisation
+
+        def cplx(eig: np.ndarray) -> list[list[float]]:
+            return [[float(e.real), float(e.imag)] for e in eig]
+
+        return cls(
+            center=rec.center,
+            ids=rec.ids.tolist(),
+            initial_points=rec.initial_points.tolist(),
+            desired_points=rec.desired_points.tolist(),
+            initial_depths=rec.initial_depths.tolist(),
+            desired_depths=rec.desired_depths.tolist(),
+            G01=rec.G01.tolist(),
+            g0=rec.g0.tolist(),
+            g01=rec.g01.tolist(),
+            normalisation=T.tolist(),
+            rotation_angle_deg=float(np.degrees(rec.rotation_angle_rad)),
+            G01_eigenvalues=cplx(rec.G01_eigenvalues),
+            fits={role: FitReport.of(fit) for role, fit in rec.fits.items()},
+            rotations={
+                role: RotationReport(
+                    G0r=(T_inv @ est.G @ T).tolist(),
+                    g_bar=(T_inv @ est.g_bar).tolist(),
+                    angle_deg=float(np.degrees(est.angle_rad)),
+                    eigenvalues=cplx(est.eigenvalues),
+                    axis_singular_values=est.axis_singular_values.tolist(),
+                )
+                for role, est in rec.rotations.items()
+            },
+            axes_min_eigenvalue=rec.axes_min_eigenvalue,
+        )
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The quantities :func:`plan_image_trajectory` needs, as arrays."""
+        return {
+            "G01": np.asarray(self.G01, dtype=float),
+            "g0": np.asarray(self.g0, dtype=float),
+            "g01": np.asarray(self.g01, dtype=float),
+            "initial_points": np.asarray(self.initial_points, dtype=float),
+            "initial_depths": np.asarray(self.initial_depths, dtype=float),
+            "normalisation": np.asarray(self.normalisation, dtype=float),
+            "desired_points": np.asarray(self.desired_points, dtype=float),
+        }

@@ -1,0 +1,183 @@
+"""The scene file: camera, feature model, poses, learning motions, robot, markers."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, FiniteFloat, field_validator, model_validator
+
+from vplan_cli.core.simulation import LearningMotions
+from vplan_cli.io.common import Matrix3, Model, Pose, Vec3
+
+
+class Camera(Model):
+    """A pinhole camera fixed in the robot base frame (eye-to-hand)."""
+
+    K: Matrix3 = Field(description="intrinsics, upper triangular with K[2] = [0, 0, 1]; skew allowed")
+    pose: Pose = Field(description="bTc: the camera frame in the robot base frame")
+    width: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor width, px")
+    height: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor height, px")
+
+    @field_validator("K")
+    @classmethod
+    def _intrinsics(cls, K: list[list[float]]) -> list[list[float]]:
+        if K[1][0] != 0 or K[2] != [0, 0, 1] or K[0][0] <= 0 or K[1][1] <= 0:
+            msg = "must be upper triangular with positive focal lengths and last row [0, 0, 1]"
+            raise ValueError(msg)
+        return K
+
+
+class FeaturePoint(Model):
+    """A feature point rigidly attached to the end-effector."""
+
+    id: Annotated[int, Field(ge=0)]
+    position: Vec3 = Field(description="in the end-effector frame, metres")
+
+
+class AxisAngle(Model):
+    """A rotation about an axis through the end-effector origin."""
+
+    axis: Vec3 = Field(description="in the initial end-effector frame; need not be unit")
+    angle_deg: FiniteFloat
+
+    @field_validator("axis")
+    @classmethod
+    def _nonzero(cls, axis: list[float]) -> list[float]:
+        if math.hypot(*axis) < 1e-12:
+            msg = "axis must be non-zero"
+            raise ValueError(msg)
+        return axis
+
+    def rotvec(self) -> np.ndarray:
+        """The rotation vector (rad)."""
+        a = np.asarray(self.axis, dtype=float)
+        return a / np.linalg.norm(a) * math.radians(self.angle_deg)
+
+
+class Learning(Model):
+    """The learning motions from the initial pose (paper §2.1–2.2); the paper leaves them open."""
+
+    translation: Vec3 = Field(description="pure translation, initial end-effector frame, metres")
+    rotation: AxisAngle = Field(description="pure rotation about the end-effector origin")
+    rotation2: AxisAngle | None = Field(
+        None, description="a second pure rotation about a different axis (--center origin)"
+    )
+    notes: str | None = None
+
+
+class Robot(Model):
+    """The manipulator that carries the features."""
+
+    model: Literal["puma560"] = "puma560"
+    remove_pedestal: bool = Field(
+        True,
+        description="shift the base down by d1 so that the model matches the 1996 MATLAB "
+        "toolbox used by the paper (NOTES.md)",
+    )
+    q_initial: Annotated[list[FiniteFloat], Field(min_length=6, max_length=6)] = Field(
+        description="initial joints, rad"
+    )
+    joint_limits: list[Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]] | None = (
+        Field(None, description="[lower, upper] per joint, rad; default (-pi, pi)")
+    )
+
+    @field_validator("joint_limits")
+    @classmethod
+    def _limits(cls, limits: list[list[float]] | None) -> list[list[float]] | None:
+        if limits is not None:
+            if len(limits) != 6:
+                msg = f"need 6 [lower, upper] pairs, got {len(limits)}"
+                raise ValueError(msg)
+            for j, (lo, hi) in enumerate(limits):
+                if not lo < hi:
+                    msg = f"joint {j + 1}: lower {lo} is not below upper {hi}"
+                    raise ValueError(msg)
+        return limits
+
+    def limits(self) -> np.ndarray:
+        """(6, 2) joint limits, rad."""
+        if self.joint_limits is None:
+            return np.tile([-math.pi, math.pi], (6, 1))
+        return np.asarray(self.joint_limits, dtype=float)
+
+
+class Tag(Model):
+    """A square fiducial whose centre is the feature point of the same id."""
+
+    id: Annotated[int, Field(ge=0)]
+    normal: Vec3 = Field(description="outward normal of the tag face, end-effector frame")
+    up: Vec3 = Field(description="direction of the tag's top edge, end-effector frame")
+
+
+class Markers(Model):
+    """Fiducials that let a scene be rendered as images."""
+
+    dictionary: Literal["apriltag_36h11"] = "apriltag_36h11"
+    size_m: Annotated[float, Field(gt=0)] = Field(description="black square side, metres")
+    tags: list[Tag]
+
+
+class Imaging(Model):
+    """Image formation settings for rendered scenes."""
+
+    noise_grey: Annotated[float, Field(ge=0)] = Field(0.0, description="sensor noise sigma, grey levels")
+    blur_px: Annotated[float, Field(ge=0)] = Field(0.0, description="Gaussian blur sigma, px")
+    background_grey: Annotated[int, Field(ge=0, le=255)] = 128
+
+
+class Scene(Model):
+    """A scene: everything needed to simulate the learning images and a servo run."""
+
+    name: str
+    description: str | None = None
+    camera: Camera
+    features: list[FeaturePoint] = Field(min_length=1)
+    initial_pose: Pose = Field(description="bT0: initial end-effector pose in the base frame")
+    desired_pose: Pose = Field(description="bT1: desired end-effector pose in the base frame")
+    learning: Learning
+    robot: Robot | None = None
+    markers: Markers | None = None
+    imaging: Imaging | None = None
+
+    @field_validator("features")
+    @classmethod
+    def _unique_ids(cls, features: list[FeaturePoint]) -> list[FeaturePoint]:
+        ids = [f.id for f in features]
+        if len(set(ids)) != len(ids):
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            msg = f"duplicate feature ids {dup}"
+            raise ValueError(msg)
+        return features
+
+    @model_validator(mode="after")
+    def _markers_match_features(self) -> Scene:
+        if self.markers is not None:
+            tag_ids = {t.id for t in self.markers.tags}
+            feature_ids = {f.id for f in self.features}
+            if tag_ids != feature_ids:
+                msg = (
+                    f"markers.tags ids {sorted(tag_ids)} must equal the feature ids "
+                    f"{sorted(feature_ids)} (the tag centre is the feature point)"
+                )
+                raise ValueError(msg)
+        return self
+
+    def feature_ids(self) -> np.ndarray:
+        """(N,) feature ids in file order."""
+        return np.array([f.id for f in self.features], dtype=int)
+
+    def model_points(self) -> np.ndarray:
+        """(N, 3) feature positions in the end-effector frame."""
+        return np.array([f.position for f in self.features], dtype=float)
+
+
+def learning_motions(scene: Scene) -> LearningMotions:
+    """The scene's learning motions as the core's :class:`LearningMotions`."""
+    learning = scene.learning
+    return LearningMotions(
+        translation=np.asarray(learning.translation, dtype=float),
+        rotation=learning.rotation.rotvec(),
+        rotation2=None if learning.rotation2 is None else learning.rotation2.rotvec(),
+    )

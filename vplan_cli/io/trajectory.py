@@ -1,0 +1,123 @@
+"""The trajectory CSV: one row per (step, feature), columns ``step,sigma,id,u,v,depth``."""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import Field, FiniteFloat
+
+from vplan_cli.errors import InputError, StageError
+from vplan_cli.io.common import Model
+from vplan_cli.io.files import atomic_output
+
+REQUIRED_COLUMNS = ("step", "sigma", "id", "u", "v")
+COLUMNS = (*REQUIRED_COLUMNS, "depth")
+
+
+class TrajectoryRow(Model):
+    """One row of the trajectory CSV (the schema of the CSV's columns)."""
+
+    step: int = Field(ge=0, description="0 = initial image, N+1 = desired image")
+    sigma: FiniteFloat = Field(ge=0, le=1, description="step / (N + 1)")
+    id: int = Field(ge=0, description="feature id")
+    u: FiniteFloat = Field(description="pixels")
+    v: FiniteFloat = Field(description="pixels")
+    depth: FiniteFloat | None = Field(None, description="scaled depth z (mean initial depth 1)")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A planned image trajectory: ``uv[s, i]`` of ``ids[i]`` at ``sigmas[s]``."""
+
+    sigmas: np.ndarray
+    ids: np.ndarray
+    uv: np.ndarray
+    depths: np.ndarray | None = None
+
+
+def write_trajectory(path: Path, traj: Trajectory) -> None:
+    """Write the CSV atomically (full float precision)."""
+    S, N = traj.uv.shape[:2]
+    try:
+        with atomic_output(path) as handle:
+            writer = csv.writer(handle, lineterminator="\n")
+            writer.writerow(COLUMNS if traj.depths is not None else REQUIRED_COLUMNS)
+            for s in range(S):
+                for i in range(N):
+                    row = [s, repr(float(traj.sigmas[s])), int(traj.ids[i]), repr(float(traj.uv[s, i, 0])), repr(float(traj.uv[s, i, 1]))]
+                    if traj.depths is not None:
+                        row.append(repr(float(traj.depths[s, i])))
+                    writer.writerow(row)
+    except OSError as err:
+        raise StageError(f"cannot write: {err.strerror}", path) from None
+
+
+def read_trajectory(path: Path) -> Trajectory:
+    """Read and check a trajectory CSV.
+
+    Raises:
+        InputError: naming the file, the line and the column that is wrong.
+    """
+    try:
+        with path.open(newline="", encoding="utf-8") as handle:
+            rows = list(csv.reader(handle))
+    except FileNotFoundError:
+        raise InputError("no such file", path) from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"cannot read: {err}", path) from None
+    if not rows:
+        raise InputError("empty file, expected a header row", path)
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise InputError(f"header: missing column(s) {', '.join(missing)}", path)
+    col = {name: header.index(name) for name in header}
+    has_depth = "depth" in col
+    records: list[tuple[int, float, int, float, float, float]] = []
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row:
+            continue
+        if len(row) < len(header):
+            raise InputError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
+        values: dict[str, float] = {}
+        for name in (*REQUIRED_COLUMNS, *(("depth",) if has_depth else ())):
+            text = row[col[name]].strip()
+            try:
+                number = int(text) if name in ("step", "id") else float(text)
+            except ValueError:
+                raise InputError(f"line {lineno}: {name}: not a number: {text!r}", path) from None
+            if not math.isfinite(number):
+                raise InputError(f"line {lineno}: {name}: not a finite number: {text!r}", path)
+            values[name] = number
+        records.append(
+            (int(values["step"]), values["sigma"], int(values["id"]), values["u"], values["v"], values.get("depth", math.nan))
+        )
+    if not records:
+        raise InputError("no rows after the header", path)
+    arr = np.array(records, dtype=float)
+    steps = np.unique(arr[:, 0]).astype(int)
+    if steps[0] != 0 or not np.array_equal(steps, np.arange(len(steps))):
+        raise InputError(f"step: must run 0..{len(steps) - 1} without gaps", path)
+    ids = np.unique(arr[:, 2]).astype(int)
+    S, N = len(steps), len(ids)
+    if len(arr) != S * N:
+        raise InputError(f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)", path)
+    order = np.lexsort((arr[:, 2], arr[:, 0]))
+    arr = arr[order].reshape(S, N, 6)
+    if not np.all(arr[:, :, 2] == ids[None, :]):
+        raise InputError("id: every step must list the same ids once each", path)
+    sig = arr[:, :, 1]
+    if not np.allclose(sig, sig[:, :1]):
+        raise InputError("sigma: differs between rows of the same step", path)
+    if np.any(np.diff(sig[:, 0]) < 0) or sig[0, 0] < 0 or sig[-1, 0] > 1:
+        raise InputError("sigma: must rise from 0 to 1 with the step", path)
+    return Trajectory(
+        sigmas=sig[:, 0].copy(),
+        ids=ids,
+        uv=arr[:, :, 3:5].copy(),
+        depths=arr[:, :, 5].copy() if has_depth else None,
+    )
