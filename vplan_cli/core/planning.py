@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy.linalg import expm, logm
+from scipy.linalg import fractional_matrix_power
 
 from vplan_cli.core.geometry import dehomogenise, homogeneous
 from vplan_cli.errors import DegenerateGeometryError
@@ -13,16 +11,8 @@ from vplan_cli.errors import DegenerateGeometryError
 MAX_ANGLE_RAD = np.pi - 1e-6
 """At θ = π the geodesic between the two orientations is not unique."""
 
-
-@dataclass(frozen=True)
-class ImageTrajectory:
-    """Planned image points: ``uv[s, i]`` of feature ``ids[i]`` at ``sigmas[s]``."""
-
-    sigmas: np.ndarray
-    ids: np.ndarray
-    uv: np.ndarray
-    depths: np.ndarray
-    end_correction_px: float
+EIG_COND_MAX = 1e8
+"""Above this condition number of the eigenvectors, fall back to scipy's Schur–Padé power."""
 
 
 def sigmas_for(points: int) -> np.ndarray:
@@ -34,18 +24,24 @@ def sigmas_for(points: int) -> np.ndarray:
 
 
 def projective_rotation_path(G01: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
-    """``G0^σ = V Λ(σθ) V^-1`` (eq. 28) for every σ at once: ``expm(σ logm(G01))``.
+    """``G0^σ = V Λ(σθ) V^-1`` (eq. 27–28) for every σ at once.
 
-    The principal logarithm of a matrix similar to a rotation by θ ∈ (-π, π) is
-    ``V diag(0, jθ, -jθ) V^-1``, so its scaled exponential is the geodesic of eq. (28).
+    ``G01`` is similar to a rotation (eq. 11), so LAPACK's eigen-decomposition gives
+    ``V`` and ``Λ(θ)`` directly and the principal powers ``λ^σ`` of its eigenvalues give
+    the geodesic; all σ are evaluated in one vectorised product. Where ``V`` is
+    ill-conditioned (a rotation angle near zero under noise), scipy's
+    ``fractional_matrix_power`` (Schur–Padé) is used for every σ instead.
     """
-    L = logm(G01)
-    if np.iscomplexobj(L):
-        if np.abs(L.imag).max() > 1e-9 * max(1.0, np.abs(L.real).max()):
-            msg = "G01 has no real logarithm (is it similar to a rotation?)"
-            raise DegenerateGeometryError(msg)
-        L = L.real
-    return np.asarray(expm(sigmas[:, None, None] * L[None]))
+    lam, V = np.linalg.eig(G01)
+    if np.linalg.cond(V) > EIG_COND_MAX:
+        return np.stack([np.real(fractional_matrix_power(G01, float(s))) for s in sigmas])
+    V_inv = np.linalg.inv(V)
+    powers = np.exp(sigmas[:, None] * np.log(lam.astype(complex))[None, :])
+    Gs = (V[None] * powers[:, None, :]) @ V_inv
+    if np.abs(Gs.imag).max() > 1e-9 * max(1.0, np.abs(Gs.real).max()):
+        msg = "G01 has no real geodesic (is it similar to a rotation?)"
+        raise DegenerateGeometryError(msg)
+    return np.asarray(Gs.real)
 
 
 def plan_image_trajectory(
@@ -83,13 +79,15 @@ def plan_image_trajectory(
         raise DegenerateGeometryError(msg)
     a, b = T @ g0, T @ g01
     w0 = initial_depths[:, None] * homogeneous(initial_points) @ T.T
-    Gs = projective_rotation_path(G, sigmas)
-    w = np.einsum("sij,nj->sni", Gs, w0 - a) + a + sigmas[:, None, None] * b
+    blend = desired_points is not None
+    s_all = np.append(sigmas, 1.0) if blend else sigmas
+    Gs = projective_rotation_path(G, s_all)
+    w = (w0 - a) @ Gs.transpose(0, 2, 1) + a + s_all[:, None, None] * b
     w = w @ T_inv.T
     out = np.empty_like(w)
     out[..., :2] = dehomogenise(w)
     out[..., 2] = w[..., 2]
     if desired_points is not None:
-        end = plan_image_trajectory(G01, g0, g01, initial_points, initial_depths, np.ones(1), T)
-        out[..., :2] += sigmas[:, None, None] * (desired_points - end[0, :, :2])
+        out = out[:-1]
+        out[..., :2] += sigmas[:, None, None] * (desired_points - dehomogenise(w[-1]))
     return out

@@ -32,8 +32,9 @@ NULL_GAP_MIN = 3.0
 MIN_ROTATION_DEG = 1.0
 """A learning rotation below this angle does not define an axis."""
 
-MIN_AXES_ANGLE_DEG = 5.0
-"""The two learning rotations of ``--center origin`` must have axes this far apart."""
+MIN_AXES_ANGLE_DEG = 2.0
+"""The two learning rotations of ``--center origin`` must have axes this far apart
+(measured in the whitened feature frame, see :func:`axes_intersection`)."""
 
 COPLANAR_TOL = 1e-6
 """Relative smallest singular value of the centred scaled points below which they are coplanar."""
@@ -315,32 +316,40 @@ def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarr
     )
 
 
-def axes_intersection(first: RotationEstimate, second: RotationEstimate) -> tuple[np.ndarray, float]:
+def axes_intersection(first: RotationEstimate, second: RotationEstimate, w0: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares intersection of the two rotation axis lines (``--center origin``).
 
-    Minimises the summed squared distance to both lines ``a_k + λ d_k``:
-    ``Σ (I - d d^T) x = Σ (I - d d^T) a``. The smallest eigenvalue of the matrix is
-    ``1 - |cos φ|`` for axes at angle φ.
+    Minimises the summed squared distance to both lines ``a_k + λ d_k``,
+    ``Σ (I - d d^T) x = Σ (I - d d^T) a``, measured in the frame that whitens the
+    scaled feature cloud ``w0``: ``w = M Y`` is a linear image of the metric
+    structure, so for a compact fixture whitening undoes most of the unknown
+    ``M = K cR0`` and angles there are close to metric ones. The smallest
+    eigenvalue of the matrix is ``1 - |cos φ|`` for axes at angle φ.
 
     Raises:
         DegenerateGeometryError: the axes are (nearly) parallel.
     """
+    mean = w0.mean(axis=0)
+    evals, evecs = np.linalg.eigh(np.cov((w0 - mean).T))
+    W = evecs @ np.diag(evals**-0.5) @ evecs.T
     M = np.zeros((3, 3))
     rhs = np.zeros(3)
     for est in (first, second):
-        P = np.eye(3) - np.outer(est.axis, est.axis)
+        d = W @ est.axis
+        d /= np.linalg.norm(d)
+        P = np.eye(3) - np.outer(d, d)
         M += P
-        rhs += P @ est.point_on_axis
+        rhs += P @ (W @ (est.point_on_axis - mean))
     lam = np.linalg.eigvalsh(M)
     if lam[0] < 1 - np.cos(np.radians(MIN_AXES_ANGLE_DEG)):
         angle = np.degrees(np.arccos(np.clip(1 - lam[0], -1, 1)))
         msg = (
-            f"rotated2: its axis is {angle:.3g} deg from the axis of rotated (smallest eigenvalue "
-            f"{lam[0]:.2g}); rotate about an axis at least {MIN_AXES_ANGLE_DEG:g} deg away "
-            "(ideally perpendicular)"
+            f"rotated2: its axis is about {angle:.2g} deg from the axis of rotated (smallest "
+            f"eigenvalue {lam[0]:.2g}); rotate about an axis at least {MIN_AXES_ANGLE_DEG:g} deg "
+            "away (ideally perpendicular)"
         )
         raise DegenerateGeometryError(msg)
-    return np.linalg.solve(M, rhs), float(lam[0])
+    return np.linalg.solve(W, np.linalg.solve(M, rhs)) + mean, float(lam[0])
 
 
 # --------------------------------------------------------------------------- the whole of §2.1–2.3
@@ -394,7 +403,7 @@ def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Cente
     elif center == "paper":
         g0 = rotations["rotated"].point_on_axis
     else:
-        g0, axes_eig = axes_intersection(rotations["rotated"], rotations["rotated2"])
+        g0, axes_eig = axes_intersection(rotations["rotated"], rotations["rotated2"], w0)
 
     # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
     g_bar01 = b01 + G01 @ g0

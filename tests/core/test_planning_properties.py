@@ -1,0 +1,63 @@
+"""Property tests over random scenes: every planned waypoint is a rigid motion (paper §2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+
+from tests.scenes import TrueScene, fit_pose, rotation_angle_between, true_scenes
+from vplan_cli.core.geometry import rotation_angle
+from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
+
+SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+RIGID_TOL_PX = 1e-6
+
+
+def _plan(scene: TrueScene, center: Center, points: int) -> tuple[np.ndarray, np.ndarray]:
+    rec = reconstruct(scene.image_dicts(), center)
+    sigmas = sigmas_for(points)
+    planned = plan_image_trajectory(
+        rec.G01, rec.g0, rec.g01, rec.initial_points, rec.initial_depths, sigmas, rec.normalisation, rec.desired_points
+    )
+    return sigmas, planned
+
+
+@pytest.mark.parametrize("center", CENTERS)
+@SETTINGS
+@given(scene=true_scenes())
+def test_every_waypoint_is_a_rigid_motion_on_the_geodesic(center: Center, scene: TrueScene) -> None:
+    sigmas, planned = _plan(scene, center, points=7)
+    theta = rotation_angle(scene.motion[:3, :3])
+    R_initial = scene.cT0[:3, :3]
+    for s, uv in zip(sigmas, planned[..., :2], strict=True):
+        fit = fit_pose(scene.K, scene.model, uv)
+        assert fit.rms_px <= RIGID_TOL_PX, f"sigma={s}: not a rigid motion ({fit.rms_px:.3g} px)"
+        # geodesic: the angle from the initial orientation grows linearly with sigma
+        angle = rotation_angle_between(R_initial, fit.cTe[:3, :3])
+        assert angle == pytest.approx(s * theta, abs=1e-6)
+    np.testing.assert_allclose(planned[0, :, :2], scene.images["initial"], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(planned[-1, :, :2], scene.images["desired"], atol=1e-9, rtol=0)
+
+
+@SETTINGS
+@given(scene=true_scenes(with_rotation2=True))
+def test_the_centre_moves_on_a_straight_line(scene: TrueScene) -> None:
+    """Eq. (17): g0^σ = σ g01 moves the chosen centre linearly, here the true origin and centroid."""
+    for center in ("origin", "centroid"):
+        sigmas, planned = _plan(scene, center, points=5)
+        fits = [fit_pose(scene.K, scene.model, uv).cTe for uv in planned[..., :2]]
+        local = np.zeros(3) if center == "origin" else scene.model.mean(axis=0)
+        path = np.array([T[:3, :3] @ local + T[:3, 3] for T in fits])
+        expected = path[0] + sigmas[:, None] * (path[-1] - path[0])
+        np.testing.assert_allclose(path, expected, atol=1e-7)
+
+
+@SETTINGS
+@given(scene=true_scenes(with_rotation2=False))
+def test_direct_plan_is_just_the_two_ends(scene: TrueScene) -> None:
+    sigmas, planned = _plan(scene, "centroid", points=0)
+    np.testing.assert_array_equal(sigmas, [0.0, 1.0])
+    np.testing.assert_allclose(planned[0, :, :2], scene.images["initial"], atol=1e-9, rtol=0)
+    np.testing.assert_allclose(planned[1, :, :2], scene.images["desired"], atol=1e-9, rtol=0)

@@ -1,0 +1,140 @@
+"""Random ground-truth scenes and an independent pose fit, for the property tests.
+
+The camera frame is the world frame here (``bTc = I``): the reconstruction never sees it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from hypothesis import assume
+from hypothesis import strategies as st
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.core.geometry import invert, transform
+from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
+
+
+@dataclass(frozen=True)
+class TrueScene:
+    """Everything the reconstruction should recover, with the images it is given."""
+
+    K: np.ndarray
+    cT0: np.ndarray
+    cT1: np.ndarray
+    model: np.ndarray
+    motions: LearningMotions
+    images: dict[str, np.ndarray]
+
+    @property
+    def ids(self) -> np.ndarray:
+        return np.arange(10, 10 + len(self.model))
+
+    def image_dicts(self, roles: tuple[str, ...] | None = None) -> dict[str, dict[int, tuple[float, float]]]:
+        roles = roles or tuple(self.images)
+        return {r: {int(i): (float(u), float(v)) for i, (u, v) in zip(self.ids, self.images[r], strict=True)} for r in roles}
+
+    def camera_points(self, cTe: np.ndarray) -> np.ndarray:
+        return self.model @ cTe[:3, :3].T + cTe[:3, 3]
+
+    @property
+    def motion(self) -> np.ndarray:
+        """``0T1``: the desired motion in the initial end-effector frame."""
+        return invert(self.cT0) @ self.cT1
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+def rotvec_strategy(min_deg: float, max_deg: float) -> st.SearchStrategy[np.ndarray]:
+    """A rotation vector with a uniform random axis and an angle in the range."""
+    axis = st.tuples(*[st.floats(-1, 1)] * 3).map(np.array).filter(lambda a: np.linalg.norm(a) > 0.2)
+    angle = st.floats(np.radians(min_deg), np.radians(max_deg))
+    return st.builds(lambda a, t: _unit(a) * t, axis, angle)
+
+
+@st.composite
+def true_scenes(draw: st.DrawFn, with_rotation2: bool = True, max_desired_deg: float = 150.0) -> TrueScene:
+    """Random intrinsics (with skew), camera pose, 6–12 non-coplanar points, motions."""
+    f = draw(st.floats(400, 2000))
+    K = np.array(
+        [
+            [f, draw(st.floats(-150, 150)), draw(st.floats(200, 1200))],
+            [0, f * draw(st.floats(0.8, 1.25)), draw(st.floats(200, 1000))],
+            [0, 0, 1],
+        ]
+    )
+    n = draw(st.integers(6, 12))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    model = rng.uniform(-0.1, 0.1, (n, 3)) + rng.uniform(-0.05, 0.05, 3)
+    spread = np.linalg.svd(model - model.mean(0), compute_uv=False)
+    assume(spread[-1] > 0.1 * spread[0])
+    R0 = Rotation.from_rotvec(draw(rotvec_strategy(0, 180))).as_matrix()
+    t0 = np.array([draw(st.floats(-0.3, 0.3)), draw(st.floats(-0.3, 0.3)), draw(st.floats(1.0, 3.0))])
+    cT0 = transform(R0, t0)
+    r1 = draw(rotvec_strategy(0, max_desired_deg))
+    t1 = _unit(rng.normal(size=3)) * draw(st.floats(0.0, 0.4))
+    cT1 = cT0 @ transform(Rotation.from_rotvec(r1).as_matrix(), t1)
+    translation = _unit(rng.normal(size=3)) * draw(st.floats(0.05, 0.3))
+    rot = draw(rotvec_strategy(10, 60))
+    rot2 = None
+    if with_rotation2:
+        rot2 = draw(rotvec_strategy(10, 60))
+        cos = abs(float(_unit(rot) @ _unit(rot2)))
+        assume(cos < np.cos(np.radians(30)))
+    motions = LearningMotions(translation=translation, rotation=rot, rotation2=rot2)
+    poses = learning_poses(cT0, cT1, motions)
+    for cTe in poses.values():
+        z = (model @ cTe[:3, :3].T + cTe[:3, 3])[:, 2]
+        assume(bool(np.all(z > 0.3)))
+    images = simulate_images(K, np.eye(4), poses, model)
+    return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)
+
+
+@dataclass(frozen=True)
+class PoseFit:
+    """A pose fitted to one image with the true K and model points."""
+
+    cTe: np.ndarray
+    rms_px: float
+
+
+def fit_pose(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> PoseFit:
+    """Calibrated DLT on ``K^-1``-normalised points, then Gauss–Newton on pixel residuals.
+
+    Independent of the code under test (and of OpenCV, which ignores skew).
+    """
+    x = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
+    x = x[:, :2] / x[:, 2:]
+    A = []
+    for (X, Y, Z), (u, v) in zip(model, x, strict=True):
+        A.append([X, Y, Z, 1, 0, 0, 0, 0, -u * X, -u * Y, -u * Z, -u])
+        A.append([0, 0, 0, 0, X, Y, Z, 1, -v * X, -v * Y, -v * Z, -v])
+    P = np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 4)
+    if np.linalg.det(P[:, :3]) < 0:
+        P = -P
+    U, s, Vt = np.linalg.svd(P[:, :3])
+    R, t = U @ Vt, P[:, 3] / s.mean()
+
+    def residual(params: np.ndarray) -> np.ndarray:
+        Rm = Rotation.from_rotvec(params[:3]).as_matrix()
+        w = (model @ Rm.T + params[3:]) @ K.T
+        return (w[:, :2] / w[:, 2:] - uv).ravel()
+
+    sol = least_squares(
+        residual, np.r_[Rotation.from_matrix(R).as_rotvec(), t], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    )
+    res = sol.fun.reshape(-1, 2)
+    return PoseFit(
+        cTe=transform(Rotation.from_rotvec(sol.x[:3]).as_matrix(), sol.x[3:]),
+        rms_px=float(np.sqrt(np.mean(np.sum(res**2, axis=1)))),
+    )
+
+
+def rotation_angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Geodesic angle of ``Ra^T Rb`` (rad)."""
+    return float(np.linalg.norm(Rotation.from_matrix(Ra.T @ Rb).as_rotvec()))
