@@ -1,0 +1,550 @@
+"""Maximum-likelihood refinement of the projective reconstruction over the rigid model.
+
+The linear steps of §2.1–2.3 fit every image on its own, by algebraic SVD fits;
+under pixel noise they are badly conditioned (NOTES.md, Noise). Here all images
+are fitted at once by the rigid model they come from, minimising the pixel
+reprojection error (maximum likelihood under isotropic Gaussian pixel noise):
+
+- ``w_i = M Y_i`` with ``M = K cR0`` taken upper triangular with ``M33 = 1`` (the
+  RQ gauge: ``Y_i`` are then the features in a camera-aligned frame, eq. 8);
+- translated: ``M (Y_i + t̄)`` (§2.1);
+- rotated, rotated2: ``M (R_r (Y_i - o) + o)``, ``o`` the end-effector origin (§2.2);
+- desired: ``M (R Y_i + b)`` with ``b = (I - R) o + t`` (§2.3; ``o`` and ``t`` enter
+  the desired image only through ``b``).
+
+Gauges: the metric scale (fixed by ``mean(Y_3) = 1``, i.e. ``mean(z0) = 1``); with a
+single learning rotation, the position of ``o`` along its axis (the paper's κ, fixed
+at its initial value); with no learning rotation, ``o`` does not enter at all and
+``M`` keeps a one-parameter freedom (a stretch along the axis of ``R``) that leaves
+every image and the plan unchanged. The first two are fixed by residual rows that
+the data never oppose (zero at the optimum); the last is left to the trust region.
+
+The result is returned as the parameters of eq. (10) for the same centre, so
+``vplan plan`` uses it unchanged: ``G01 = M R M^-1``, ``g0 = M c``, ``g01 = M (R c + b - c)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from vplan_cli.core.geometry import homogeneous, orthonormalise, rotation_matrix, skew
+from vplan_cli.core.reconstruction import (
+    LinearFit,
+    ProjectiveReconstruction,
+    RotationEstimate,
+    projective_motion,
+    virtual_image_point,
+)
+from vplan_cli.errors import DegenerateGeometryError, StageError
+
+ROTATION_ROLES = ("rotated", "rotated2")
+LEARNING_ROLES = ("initial", "translated", "desired", *ROTATION_ROLES)
+
+MAX_EVALUATIONS = 400
+"""Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
+
+TOLERANCE = 1e-10
+"""``ftol``, ``xtol`` and ``gtol`` of ``least_squares``."""
+
+GAUGE_WEIGHT = 1e3
+"""Weight of the gauge rows (they are zero at the optimum; the weight only conditions)."""
+
+MIN_CONIC_EIGENVALUE = 1e-9
+"""Smallest eigenvalue, relative to the largest, of an acceptable absolute conic ``M M^T``."""
+
+
+@dataclass(frozen=True)
+class RigidModel:
+    """The rigid model of the learning images, in Hartley-normalised w-space (``T w``).
+
+    Attributes:
+        M: upper triangular, ``M33 = 1``: ``T K cR0`` up to the gauges.
+        Y: (N, 3) features in the camera-aligned frame, ``mean(Y_3) = 1``.
+        translation: ``t̄``, the learning translation.
+        R: rotation from the initial to the desired pose, camera-aligned frame.
+        b: ``(I - R) o + t``, so that the desired features are ``R Y + b``.
+        origin: ``o``, the end-effector origin (None without a learning rotation).
+        rotations: ``R_r`` of each learning rotation, by role.
+    """
+
+    M: np.ndarray
+    Y: np.ndarray
+    translation: np.ndarray
+    R: np.ndarray
+    b: np.ndarray
+    origin: np.ndarray | None
+    rotations: dict[str, np.ndarray]
+
+    def points(self, role: str) -> np.ndarray:
+        """(N, 3) features of one image in the camera-aligned frame."""
+        if role == "initial":
+            return self.Y
+        if role == "translated":
+            return self.Y + self.translation
+        if role == "desired":
+            return self.Y @ self.R.T + self.b
+        assert self.origin is not None
+        R = self.rotations[role]
+        return (self.Y - self.origin) @ R.T + self.origin
+
+    def w(self, role: str) -> np.ndarray:
+        """(N, 3) scaled image points ``z p`` of one image (normalised w-space)."""
+        return self.points(role) @ self.M.T
+
+
+@dataclass(frozen=True)
+class RefinementReport:
+    """How the refinement went. Residuals are pixel reprojection errors over all images."""
+
+    roles: tuple[str, ...]
+    initial_rms_px: float
+    final_rms_px: float
+    image_rms_px: dict[str, float]
+    evaluations: int
+    iterations: int
+    status: int
+    message: str
+    intrinsics: np.ndarray | None
+    """``K`` (pixels, ``K33 = 1``) when the learning motions fix it (a learning rotation)."""
+
+
+# --------------------------------------------------------------------------- initialisation
+
+
+def usable_images(images: dict[str, dict[int, tuple[float, float]]], ids: np.ndarray) -> dict[str, np.ndarray]:
+    """The learning images that show exactly ``ids``, as (N, 2) pixels in ids order.
+
+    Images of other roles or with other ids are left out (the linear reconstruction
+    did not need them either).
+    """
+    wanted = set(ids.tolist())
+    return {
+        role: np.array([images[role][i] for i in ids], dtype=float)
+        for role in LEARNING_ROLES
+        if role in images and set(images[role]) == wanted
+    }
+
+
+def absolute_conic(Gs: list[np.ndarray]) -> np.ndarray:
+    """``ω = M M^T`` from ``G ω G^T = ω`` for every projective rotation ``G = M R M^-1``.
+
+    Each ``G`` gives linear equations in the six entries of ``ω``; one rotation leaves a
+    two-dimensional solution space (``M M^T`` and ``M r r^T M^T``, ``r`` its axis), two
+    rotations about different axes fix ``ω`` up to scale. Of the solutions (the least
+    singular pair when under-determined or when noise makes the null vector indefinite)
+    the best-conditioned positive definite one is returned.
+
+    Raises:
+        DegenerateGeometryError: no positive definite solution.
+    """
+    iu = np.triu_indices(3)
+    basis = []
+    for k in range(6):
+        E = np.zeros((3, 3))
+        E[iu[0][k], iu[1][k]] = E[iu[1][k], iu[0][k]] = 1.0
+        basis.append(E)
+    A = np.vstack([np.column_stack([(G @ E @ G.T - E)[iu] for E in basis]) for G in Gs])
+    _, _, Vt = np.linalg.svd(A)
+
+    def sym(v: np.ndarray) -> np.ndarray:
+        return sum((c * E for c, E in zip(v, basis, strict=True)), np.zeros((3, 3)))
+
+    def conditioning(omega: np.ndarray) -> float:
+        lam = np.linalg.eigvalsh(omega)
+        return float(lam[0] / np.abs(lam).max())
+
+    candidates: list[np.ndarray] = []
+    if len(Gs) >= 2:
+        omega = sym(Vt[-1])
+        candidates.append(omega if np.trace(omega) > 0 else -omega)
+    if not candidates or conditioning(candidates[0]) < MIN_CONIC_EIGENVALUE:
+        angles = np.linspace(0.0, 2 * np.pi, 1440, endpoint=False)
+        candidates.extend(sym(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2]) for a in angles)
+    best = max(candidates, key=conditioning)
+    if conditioning(best) < MIN_CONIC_EIGENVALUE:
+        msg = (
+            "the learning motions do not fit one camera (no positive definite absolute conic "
+            "from the projective rotations); the linear reconstruction is too far off to refine"
+        )
+        raise DegenerateGeometryError(msg)
+    return best
+
+
+def upper_triangular_factor(omega: np.ndarray) -> np.ndarray:
+    """The upper triangular ``M`` with ``M M^T ∝ ω`` and ``M33 = 1`` (positive diagonal)."""
+    P = np.eye(3)[::-1]
+    L = np.linalg.cholesky(P @ omega @ P)
+    M = P @ L @ P
+    return np.asarray(M / M[2, 2])
+
+
+def _cross_lstsq(p: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """The ``g`` minimising ``Σ |p_i × (w_i + g)|²``: a common offset between two images."""
+    S = skew(p)
+    A = S.reshape(-1, 3)
+    rhs = -np.einsum("nij,nj->ni", S, w).reshape(-1)
+    return np.asarray(np.linalg.lstsq(A, rhs, rcond=None)[0])
+
+
+def rigid_alignment(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation ``R`` and offset ``c`` minimising ``Σ |R A_i + c - B_i|²`` (Kabsch)."""
+    a, b = A.mean(axis=0), B.mean(axis=0)
+    U, _, Vt = np.linalg.svd((B - b).T @ (A - a))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return R, b - R @ a
+
+
+def initial_model(px: dict[str, np.ndarray], rec: ProjectiveReconstruction) -> RigidModel:
+    """The rigid model nearest the linear reconstruction (normalised w-space).
+
+    ``ω = M M^T`` from the projective rotations, ``M`` its triangular factor,
+    ``Y = M^-1 w0``; each motion is the rigid alignment of ``Y`` onto the
+    camera-aligned points ``M^-1 z p`` of its image (depths of eq. 23/24), and ``o``
+    the least-squares solution of ``(I - R_r) o = c_r`` (least norm with one rotation).
+    Aligning the clouds keeps the images close where orthonormalising ``M^-1 G M``
+    alone would not.
+
+    Raises:
+        DegenerateGeometryError: the linear solution fits no camera.
+    """
+    T = rec.normalisation
+    T_inv = np.linalg.inv(T)
+    p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
+    w0 = rec.initial_depths[:, None] * p["initial"]
+    G01 = T @ rec.G01 @ T_inv
+    motions: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    for role in ROTATION_ROLES:
+        if role not in px:
+            continue
+        if role in rec.rotations:
+            est = rec.rotations[role]
+            motions[role] = (est.G, est.depths)
+        else:
+            try:
+                G, _, z, _ = projective_motion(w0, p[role], role)
+            except DegenerateGeometryError:
+                continue
+            motions[role] = (G, z)
+    M = upper_triangular_factor(absolute_conic([G01, *(G for G, _ in motions.values())]))
+    M_inv = np.linalg.inv(M)
+    Y = w0 @ M_inv.T
+    R, b = rigid_alignment(Y, (rec.desired_depths[:, None] * p["desired"]) @ M_inv.T)
+    origin = None
+    rotations: dict[str, np.ndarray] = {}
+    offsets = []
+    for role, (_, z) in motions.items():
+        rotations[role], c = rigid_alignment(Y, (z[:, None] * p[role]) @ M_inv.T)
+        offsets.append(c)
+    if rotations:
+        A = np.vstack([np.eye(3) - Rr for Rr in rotations.values()])
+        origin = np.linalg.lstsq(A, np.concatenate(offsets), rcond=None)[0]
+    return RigidModel(
+        M=M,
+        Y=Y,
+        translation=M_inv @ _cross_lstsq(p["translated"], w0),
+        R=R,
+        b=b,
+        origin=origin,
+        rotations=rotations,
+    )
+
+
+# --------------------------------------------------------------------------- the problem
+
+
+def _left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """``J_l`` of SO(3): ``d(exp(φ) v) = -[exp(φ) v]x J_l(φ) dφ``."""
+    theta = float(np.linalg.norm(phi))
+    S = skew(phi)
+    if theta < 1e-8:
+        return np.asarray(np.eye(3) + 0.5 * S)
+    return np.asarray(
+        np.eye(3) + (1 - np.cos(theta)) / theta**2 * S + (theta - np.sin(theta)) / theta**3 * S @ S
+    )
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(R).as_rotvec())
+
+
+class _Problem:
+    """Residuals (pixels) and their analytic Jacobian over the packed parameters.
+
+    Parameters: ``M`` (5 entries above and on the diagonal but ``M33``), ``Y`` (3N),
+    ``t̄``, ``φ`` of ``R``, ``b``, then when rotation images exist ``o`` and one ``φ_r`` each.
+    """
+
+    def __init__(self, px: dict[str, np.ndarray], T: np.ndarray, model: RigidModel) -> None:
+        self.roles = tuple(role for role in LEARNING_ROLES if role in px and (role not in ROTATION_ROLES or role in model.rotations))
+        self.rot_roles = tuple(role for role in ROTATION_ROLES if role in self.roles)
+        self.n = len(px["initial"])
+        self.scale = float(T[0, 0])  # normalised units per pixel (T is a similarity)
+        self.q = {role: (homogeneous(px[role]) @ T.T)[:, :2] for role in self.roles}
+        n = self.n
+        self.i_M = np.arange(5)
+        self.i_Y = 5 + np.arange(3 * n).reshape(n, 3)
+        k = 5 + 3 * n
+        self.i_t, self.i_R, self.i_b = (np.arange(k, k + 3), np.arange(k + 3, k + 6), np.arange(k + 6, k + 9))
+        k += 9
+        self.i_o = np.arange(k, k + 3) if self.rot_roles else np.arange(0)
+        k += len(self.i_o)
+        self.i_rot = {role: np.arange(k + 3 * j, k + 3 * j + 3) for j, role in enumerate(self.rot_roles)}
+        self.size = k + 3 * len(self.rot_roles)
+        # gauges: the scale (mean depth 1) and, with one rotation, o along its axis
+        self.origin0 = model.origin
+        self.axis0 = None
+        if len(self.rot_roles) == 1:
+            phi = _rotvec(model.rotations[self.rot_roles[0]])
+            self.axis0 = phi / max(float(np.linalg.norm(phi)), np.finfo(float).tiny)
+        self.gauge_rows = 1 + (self.axis0 is not None)
+
+    # packing ---------------------------------------------------------------
+    def pack(self, model: RigidModel) -> np.ndarray:
+        x = np.zeros(self.size)
+        x[self.i_M] = model.M[np.triu_indices(3)][:5]
+        x[self.i_Y] = model.Y
+        x[self.i_t], x[self.i_R], x[self.i_b] = model.translation, _rotvec(model.R), model.b
+        if self.rot_roles:
+            assert model.origin is not None
+            x[self.i_o] = model.origin
+            for role in self.rot_roles:
+                x[self.i_rot[role]] = _rotvec(model.rotations[role])
+        return x
+
+    def unpack(self, x: np.ndarray) -> RigidModel:
+        M = np.eye(3)
+        M[np.triu_indices(3)] = np.append(x[self.i_M], 1.0)
+        return RigidModel(
+            M=M,
+            Y=x[self.i_Y].copy(),
+            translation=x[self.i_t].copy(),
+            R=rotation_matrix(x[self.i_R]),
+            b=x[self.i_b].copy(),
+            origin=x[self.i_o].copy() if self.rot_roles else None,
+            rotations={role: rotation_matrix(x[self.i_rot[role]]) for role in self.rot_roles},
+        )
+
+    # residuals -------------------------------------------------------------
+    def image_residuals(self, model: RigidModel) -> dict[str, np.ndarray]:
+        """Per image, (N, 2) reprojection errors in pixels."""
+        out = {}
+        for role in self.roles:
+            w = model.w(role)
+            out[role] = (w[:, :2] / w[:, 2:3] - self.q[role]) / self.scale
+        return out
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        model = self.unpack(x)
+        parts = [r.ravel() for r in self.image_residuals(model).values()]
+        gauge = [GAUGE_WEIGHT * (model.Y[:, 2].mean() - 1.0)]
+        if self.axis0 is not None:
+            assert model.origin is not None and self.origin0 is not None
+            gauge.append(GAUGE_WEIGHT * float(self.axis0 @ (model.origin - self.origin0)))
+        return np.concatenate([*parts, gauge])
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        model = self.unpack(x)
+        M, n = model.M, self.n
+        J = np.zeros((2 * n * len(self.roles) + self.gauge_rows, self.size))
+        rows = np.arange(2 * n).reshape(n, 2)
+        for k, role in enumerate(self.roles):
+            X = model.points(role)
+            w = X @ M.T
+            P = np.zeros((n, 2, 3))  # d(pixel residual)/dw
+            P[:, 0, 0] = P[:, 1, 1] = 1.0 / w[:, 2]
+            P[:, :, 2] = -w[:, :2] / w[:, 2:3] ** 2
+            P /= self.scale
+            PM = P @ M  # d r / d X
+            r = rows + 2 * n * k
+            # M entries (row-major upper triangle without M33): w1 = m0 X1 + m1 X2 + m2 X3, w2 = m3 X2 + m4 X3
+            dM = np.zeros((n, 3, 5))
+            dM[:, 0, :3] = X
+            dM[:, 1, 3:] = X[:, 1:]
+            J[r[:, :, None], self.i_M[None, None, :]] = P @ dM
+            A = np.eye(3)
+            if role == "translated":
+                J[r.ravel()[:, None], self.i_t] = PM.reshape(-1, 3)
+            elif role == "desired":
+                A = model.R
+                dphi = -skew(model.Y @ A.T) @ _left_jacobian(x[self.i_R])
+                J[r.ravel()[:, None], self.i_R] = (PM @ dphi).reshape(-1, 3)
+                J[r.ravel()[:, None], self.i_b] = PM.reshape(-1, 3)
+            elif role in self.rot_roles:
+                assert model.origin is not None
+                A = model.rotations[role]
+                dphi = -skew((model.Y - model.origin) @ A.T) @ _left_jacobian(x[self.i_rot[role]])
+                J[r.ravel()[:, None], self.i_rot[role]] = (PM @ dphi).reshape(-1, 3)
+                J[r.ravel()[:, None], self.i_o] = (PM @ (np.eye(3) - A)).reshape(-1, 3)
+            J[r[:, :, None], self.i_Y[:, None, :]] = PM @ A
+        J[-self.gauge_rows, self.i_Y[:, 2]] = GAUGE_WEIGHT / n
+        if self.axis0 is not None:
+            J[-1, self.i_o] = GAUGE_WEIGHT * self.axis0
+        return J
+
+
+def _rms(residuals: dict[str, np.ndarray]) -> float:
+    return float(np.sqrt(np.mean(np.concatenate([(r**2).sum(axis=1) for r in residuals.values()]))))
+
+
+# --------------------------------------------------------------------------- back to eq. (10)
+
+
+def _rotation_estimate(
+    M: np.ndarray, R: np.ndarray, origin: np.ndarray, Y: np.ndarray, T: np.ndarray, linear: RotationEstimate | None
+) -> RotationEstimate:
+    """``G0r = M R_r M^-1``, ``g_bar = (I - G0r) M o`` and the axis line, like the linear estimate."""
+    T_inv = np.linalg.inv(T)
+    G = M @ R @ np.linalg.inv(M)
+    g_bar = (np.eye(3) - G) @ (M @ origin)
+    g0_px, axis_px, s_axis = virtual_image_point(T_inv @ G @ T, T_inv @ g_bar)
+    axis = T @ axis_px
+    eig = np.linalg.eigvals(G)
+    depths = ((Y - origin) @ R.T + origin) @ M.T
+    fit = linear.fit if linear is not None else LinearFit(np.zeros(0), np.zeros(1))
+    return RotationEstimate(
+        G=G,
+        g_bar=g_bar,
+        depths=depths[:, 2],
+        angle_rad=float(np.max(np.abs(np.angle(eig)))),
+        eigenvalues=eig,
+        axis=axis / np.linalg.norm(axis),
+        point_on_axis=T @ g0_px,
+        axis_singular_values=s_axis,
+        fit=fit,
+    )
+
+
+def projective_parameters(model: RigidModel, rec: ProjectiveReconstruction) -> ProjectiveReconstruction:
+    """The parameters of eq. (10) of a rigid model, for the centre of ``rec``.
+
+    ``G01 = M R M^-1``; the centre ``c`` is the centroid of ``Y`` (centroid), ``o``
+    (origin) or the κ = 0 point of the refined rotation axis line in pixel w-space
+    (paper); ``g0 = M c``, ``g01 = M (R c + b) - g0``; depths ``(M Y)_3``, mean 1.
+
+    Raises:
+        StageError: a refined feature lies behind the camera.
+    """
+    T = rec.normalisation
+    T_inv = np.linalg.inv(T)
+    s = float(model.Y[:, 2].mean())
+    Y, b = model.Y / s, model.b / s
+    origin = None if model.origin is None else model.origin / s
+    M = model.M
+    w1 = (Y @ model.R.T + b) @ M.T
+    if np.any(Y[:, 2] <= 0) or np.any(w1[:, 2] <= 0):
+        msg = "refinement: the refined features lie behind the camera; run without --refine"
+        raise StageError(msg)
+    rotations = {
+        role: _rotation_estimate(M, R, origin, Y, T, rec.rotations.get(role))
+        for role, R in model.rotations.items()
+        if origin is not None
+    }
+    if rec.center == "centroid":
+        g0 = M @ Y.mean(axis=0)
+    elif rec.center == "origin":
+        assert origin is not None
+        g0 = M @ origin  # both refined axis lines pass through it exactly
+    else:
+        g0 = rotations["rotated"].point_on_axis
+    G01 = M @ model.R @ np.linalg.inv(M)
+    centre = np.linalg.solve(M, g0)
+    g01 = M @ (model.R @ centre + b) - g0
+    eig = np.linalg.eigvals(G01)
+    return replace(
+        rec,
+        initial_depths=Y[:, 2].copy(),
+        desired_depths=w1[:, 2].copy(),
+        G01=T_inv @ G01 @ T,
+        g0=T_inv @ g0,
+        g01=T_inv @ g01,
+        rotation_angle_rad=float(np.max(np.abs(np.angle(eig)))),
+        G01_eigenvalues=eig,
+        rotations={**rec.rotations, **rotations},
+    )
+
+
+# --------------------------------------------------------------------------- the refinement
+
+
+def refine_reconstruction(
+    ids: np.ndarray,
+    px: dict[str, np.ndarray],
+    rec: ProjectiveReconstruction,
+    max_evaluations: int = MAX_EVALUATIONS,
+) -> tuple[ProjectiveReconstruction, RefinementReport]:
+    """Maximum-likelihood refinement of a linear reconstruction (same centre, same semantics).
+
+    Args:
+        ids: (N,) feature ids, as in ``rec.ids``.
+        px: per role, (N, 2) observed pixels in ids order; needs ``initial``,
+            ``translated``, ``desired``, and ``rotated`` (and ``rotated2``) for the
+            centres that need them; extra rotation images sharpen the camera.
+        rec: the linear reconstruction of the same images.
+        max_evaluations: residual evaluations allowed.
+
+    Returns:
+        The refined reconstruction (``fits`` still the linear diagnostics) and a report.
+
+    Raises:
+        InputError: ids or images do not match the reconstruction.
+        DegenerateGeometryError: the linear solution fits no camera.
+        StageError: no convergence within ``max_evaluations``, or a degenerate result.
+    """
+    from vplan_cli.errors import InputError
+
+    if not np.array_equal(np.asarray(ids), rec.ids):
+        msg = "refinement: the ids differ from those of the linear reconstruction"
+        raise InputError(msg)
+    needed = {"initial", "translated", "desired"} | set(rec.rotations)
+    if missing := sorted(needed - set(px)):
+        msg = f"refinement: images {missing} missing"
+        raise InputError(msg)
+    model0 = initial_model(px, rec)
+    problem = _Problem(px, rec.normalisation, model0)
+    x0 = problem.pack(model0)
+    with np.errstate(all="ignore"):
+        initial = problem.image_residuals(model0)
+        result = least_squares(
+            problem.residuals,
+            x0,
+            jac=problem.jacobian,
+            method="trf",
+            x_scale="jac",
+            ftol=TOLERANCE,
+            xtol=TOLERANCE,
+            gtol=TOLERANCE,
+            max_nfev=max_evaluations,
+        )
+    model = problem.unpack(result.x)
+    final = problem.image_residuals(model)
+    initial_rms, final_rms = _rms(initial), _rms(final)
+    if result.status <= 0 or not np.isfinite(final_rms):
+        msg = (
+            f"refinement did not converge in {result.nfev} evaluations (reprojection RMS "
+            f"{initial_rms:.3g} -> {final_rms:.3g} px: {result.message}); run without --refine "
+            "for the linear result"
+        )
+        raise StageError(msg)
+    refined = projective_parameters(model, rec)
+    K = None
+    if model.rotations:
+        T_inv = np.linalg.inv(rec.normalisation)
+        K = T_inv @ model.M
+    report = RefinementReport(
+        roles=problem.roles,
+        initial_rms_px=initial_rms,
+        final_rms_px=final_rms,
+        image_rms_px={role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()},
+        evaluations=int(result.nfev),
+        iterations=int(result.njev or 0),
+        status=int(result.status),
+        message=str(result.message),
+        intrinsics=K,
+    )
+    return refined, report
