@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.optimize import least_squares
 
-from vplan_cli.core.geometry import homogeneous, orthonormalise, rotation_matrix, skew
+from vplan_cli.core.geometry import homogeneous, rotation_matrix, skew
 from vplan_cli.core.reconstruction import (
     LinearFit,
     ProjectiveReconstruction,
@@ -83,16 +83,16 @@ class RigidModel:
         if role == "initial":
             return self.Y
         if role == "translated":
-            return self.Y + self.translation
+            return np.asarray(self.Y + self.translation)
         if role == "desired":
-            return self.Y @ self.R.T + self.b
+            return np.asarray(self.Y @ self.R.T + self.b)
         assert self.origin is not None
         R = self.rotations[role]
-        return (self.Y - self.origin) @ R.T + self.origin
+        return np.asarray((self.Y - self.origin) @ R.T + self.origin)
 
     def w(self, role: str) -> np.ndarray:
         """(N, 3) scaled image points ``z p`` of one image (normalised w-space)."""
-        return self.points(role) @ self.M.T
+        return np.asarray(self.points(role) @ self.M.T)
 
 
 @dataclass(frozen=True)
@@ -114,7 +114,9 @@ class RefinementReport:
 # --------------------------------------------------------------------------- initialisation
 
 
-def usable_images(images: dict[str, dict[int, tuple[float, float]]], ids: np.ndarray) -> dict[str, np.ndarray]:
+def usable_images(
+    images: dict[str, dict[int, tuple[float, float]]], ids: np.ndarray
+) -> dict[str, np.ndarray]:
     """The learning images that show exactly ``ids``, as (N, 2) pixels in ids order.
 
     Images of other roles or with other ids are left out (the linear reconstruction
@@ -281,7 +283,11 @@ class _Problem:
     """
 
     def __init__(self, px: dict[str, np.ndarray], T: np.ndarray, model: RigidModel) -> None:
-        self.roles = tuple(role for role in LEARNING_ROLES if role in px and (role not in ROTATION_ROLES or role in model.rotations))
+        self.roles = tuple(
+            role
+            for role in LEARNING_ROLES
+            if role in px and (role not in ROTATION_ROLES or role in model.rotations)
+        )
         self.rot_roles = tuple(role for role in ROTATION_ROLES if role in self.roles)
         self.n = len(px["initial"])
         self.scale = float(T[0, 0])  # normalised units per pixel (T is a similarity)
@@ -290,11 +296,17 @@ class _Problem:
         self.i_M = np.arange(5)
         self.i_Y = 5 + np.arange(3 * n).reshape(n, 3)
         k = 5 + 3 * n
-        self.i_t, self.i_R, self.i_b = (np.arange(k, k + 3), np.arange(k + 3, k + 6), np.arange(k + 6, k + 9))
+        self.i_t, self.i_R, self.i_b = (
+            np.arange(k, k + 3),
+            np.arange(k + 3, k + 6),
+            np.arange(k + 6, k + 9),
+        )
         k += 9
         self.i_o = np.arange(k, k + 3) if self.rot_roles else np.arange(0)
         k += len(self.i_o)
-        self.i_rot = {role: np.arange(k + 3 * j, k + 3 * j + 3) for j, role in enumerate(self.rot_roles)}
+        self.i_rot = {
+            role: np.arange(k + 3 * j, k + 3 * j + 3) for j, role in enumerate(self.rot_roles)
+        }
         self.size = k + 3 * len(self.rot_roles)
         # gauges: the scale (mean depth 1) and, with one rotation, o along its axis
         self.origin0 = model.origin
@@ -362,7 +374,7 @@ class _Problem:
             P /= self.scale
             PM = P @ M  # d r / d X
             r = rows + 2 * n * k
-            # M entries (row-major upper triangle without M33): w1 = m0 X1 + m1 X2 + m2 X3, w2 = m3 X2 + m4 X3
+            # M entries (upper triangle without M33): w1 = m0 X1 + m1 X2 + m2 X3, w2 = m3 X2 + m4 X3
             dM = np.zeros((n, 3, 5))
             dM[:, 0, :3] = X
             dM[:, 1, 3:] = X[:, 1:]
@@ -396,9 +408,14 @@ def _rms(residuals: dict[str, np.ndarray]) -> float:
 
 
 def _rotation_estimate(
-    M: np.ndarray, R: np.ndarray, origin: np.ndarray, Y: np.ndarray, T: np.ndarray, linear: RotationEstimate | None
+    M: np.ndarray,
+    R: np.ndarray,
+    origin: np.ndarray,
+    Y: np.ndarray,
+    T: np.ndarray,
+    linear: RotationEstimate | None,
 ) -> RotationEstimate:
-    """``G0r = M R_r M^-1``, ``g_bar = (I - G0r) M o`` and the axis line, like the linear estimate."""
+    """``G0r = M R_r M^-1``, ``g_bar = (I - G0r) M o`` and the axis line (as eq. 22-23)."""
     T_inv = np.linalg.inv(T)
     G = M @ R @ np.linalg.inv(M)
     g_bar = (np.eye(3) - G) @ (M @ origin)
@@ -420,7 +437,9 @@ def _rotation_estimate(
     )
 
 
-def projective_parameters(model: RigidModel, rec: ProjectiveReconstruction) -> ProjectiveReconstruction:
+def projective_parameters(
+    model: RigidModel, rec: ProjectiveReconstruction
+) -> ProjectiveReconstruction:
     """The parameters of eq. (10) of a rigid model, for the centre of ``rec``.
 
     ``G01 = M R M^-1``; the centre ``c`` is the centroid of ``Y`` (centroid), ``o``
@@ -540,7 +559,9 @@ def refine_reconstruction(
         roles=problem.roles,
         initial_rms_px=initial_rms,
         final_rms_px=final_rms,
-        image_rms_px={role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()},
+        image_rms_px={
+            role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()
+        },
         evaluations=int(result.nfev),
         iterations=int(result.njev or 0),
         status=int(result.status),
