@@ -1,0 +1,327 @@
+"""Kinematic image-based visual servoing of the fixed camera along planned references
+(paper §3, eq. 45–46, and the point-to-point regulation of §4).
+
+The plant is simulated exactly: the manipulator's forward kinematics place the feature
+model, the true camera projects it. The controller sees only the pixels, and builds its
+Jacobian from a camera model (true or estimated, eq. 46) and depths (true or estimated).
+Pure numerics: no files, no terminal; the run comes back as arrays.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from vplan_cli.core.geometry import invert
+from vplan_cli.core.jacobian import FeatureJacobian
+from vplan_cli.core.kinematics import Manipulator
+
+Inverse = Literal["dls", "pinv"]
+StopReason = Literal["converged", "iteration_cap", "stalled", "diverged"]
+
+
+@dataclass(frozen=True)
+class ServoSettings:
+    """The controller of eq. (45) and the reference switching of §4.
+
+    Attributes:
+        gain: λ of eq. (45), 1/s.
+        step: the fixed integration step Δt, s (``q ← q + Δt q̇``); ``gain * step`` is the
+            fraction of the error removed per iteration to first order.
+        threshold_px: switch to the next reference when ``‖f - f_ref‖`` falls below this.
+        final_threshold_px: converged when the error to the last reference falls below this.
+        max_iterations: the iteration cap.
+        inverse: ``dls`` damped least squares ``(JᵀJ + μ²I)⁻¹Jᵀ``; ``pinv`` the paper's
+            Moore–Penrose pseudo-inverse.
+        damping: μ of ``dls``, px/rad.
+        max_joint_step: if set, ``Δq`` is scaled so that no joint moves more than this, rad.
+        stall_window: stop as stalled when the error to the current reference has not
+            fallen below ``stall_ratio`` times its best value for this many iterations.
+        stall_ratio: see ``stall_window``.
+    """
+
+    gain: float = 20.0
+    step: float = 0.01
+    threshold_px: float = 0.5
+    final_threshold_px: float = 0.01
+    max_iterations: int = 20000
+    inverse: Inverse = "dls"
+    damping: float = 0.5
+    max_joint_step: float | None = None
+    stall_window: int = 500
+    stall_ratio: float = 0.99
+
+    def problems(self) -> list[tuple[str, str]]:
+        """``(option, what is wrong)`` for every invalid setting (empty when valid)."""
+        out: list[tuple[str, str]] = []
+        positive = {
+            "gain": self.gain,
+            "step": self.step,
+            "threshold_px": self.threshold_px,
+            "final_threshold_px": self.final_threshold_px,
+        }
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                out.append((name, f"must be a finite number > 0, got {value}"))
+        if self.max_iterations < 1:
+            out.append(("max_iterations", f"must be >= 1, got {self.max_iterations}"))
+        if not (math.isfinite(self.damping) and self.damping >= 0):
+            out.append(("damping", f"must be a finite number >= 0, got {self.damping}"))
+        if self.max_joint_step is not None and not (
+            math.isfinite(self.max_joint_step) and self.max_joint_step > 0
+        ):
+            out.append(("max_joint_step", f"must be a finite number > 0, got {self.max_joint_step}"))
+        if self.stall_window < 1:
+            out.append(("stall_window", f"must be >= 1, got {self.stall_window}"))
+        if not (0 < self.stall_ratio < 1):
+            out.append(("stall_ratio", f"must be in (0, 1), got {self.stall_ratio}"))
+        return out
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The simulated robot and camera: what the servo acts on and what the camera sees.
+
+    Attributes:
+        robot: the manipulator.
+        K: true intrinsics.
+        bTc: true camera pose in the base frame.
+        model_points: (N, 3) features in the end-effector frame, in id order.
+    """
+
+    robot: Manipulator
+    K: np.ndarray
+    bTc: np.ndarray
+    model_points: np.ndarray
+
+    def project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels (N, 2) and depths (N,) of the features at joints ``q``."""
+        G = self._projection()
+        zp1 = self._homogeneous_points() @ (G @ self.robot.fkine(q)).T
+        return zp1[:, :2] / zp1[:, 2:3], zp1[:, 2].copy()
+
+    def _projection(self) -> np.ndarray:
+        G = np.eye(4)
+        G[:3] = self.K @ invert(self.bTc)[:3]
+        return G
+
+    def _homogeneous_points(self) -> np.ndarray:
+        return np.hstack([self.model_points, np.ones((len(self.model_points), 1))])
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """What the controller knows (eq. 46). ``None`` fields mean the true value.
+
+    Attributes:
+        K: estimated intrinsics ``K̂``.
+        bTc: estimated camera pose ``bT̂_c``.
+        reference_depths: (S, N) depths ``ẑ`` used while regulating each reference, m;
+            ``None`` = the true current depths.
+        depth_factor: multiplies the true depths when ``reference_depths`` is ``None``.
+    """
+
+    K: np.ndarray | None = None
+    bTc: np.ndarray | None = None
+    reference_depths: np.ndarray | None = None
+    depth_factor: float = 1.0
+
+
+@dataclass(frozen=True)
+class ServoRun:
+    """A servo run, one row per iteration ``k = 0..iterations`` (row 0 = the start).
+
+    Attributes:
+        time: (K+1,) simulated clock, s (``k Δt``).
+        q: (K+1, n) joints, rad.
+        poses: (K+1, 4, 4) end-effector poses ``bT_e``.
+        features: (K+1, 2N) pixels ``u0, v0, u1, v1, ...``.
+        reference_index: (K+1,) reference regulated at each iteration.
+        error_norm: (K+1,) ``‖f - f_ref‖`` against that reference, px.
+        converged: the last reference was reached to ``final_threshold_px``.
+        stop_reason: why the loop ended.
+        stop_detail: one sentence saying where and why.
+        reference_reached: the last reference whose threshold was met (-1: none).
+        wall_time_s: the loop alone, s.
+    """
+
+    time: np.ndarray
+    q: np.ndarray
+    poses: np.ndarray
+    features: np.ndarray
+    reference_index: np.ndarray
+    error_norm: np.ndarray
+    converged: bool
+    stop_reason: StopReason
+    stop_detail: str
+    reference_reached: int
+    wall_time_s: float
+
+    @property
+    def iterations(self) -> int:
+        """Number of control steps taken."""
+        return len(self.time) - 1
+
+
+def nearest_reference(f: np.ndarray, references: np.ndarray) -> int:
+    """Index of the reference image nearest ``f`` (2N,) among ``references`` (S, 2N)."""
+    return int(np.argmin(np.linalg.norm(references - f, axis=1)))
+
+
+def servo(
+    plant: Plant,
+    q0: np.ndarray,
+    references: np.ndarray,
+    settings: ServoSettings,
+    estimate: Estimate | None = None,
+) -> ServoRun:
+    """Regulate the features through ``references`` with ``q̇ = -λ J⁺ f̃`` (eq. 45/46).
+
+    The reference nearest the start image is regulated first; whenever the error falls
+    below ``threshold_px`` the next one is taken (§4), and the run converges when the
+    last is within ``final_threshold_px``. It stops early when the error to the
+    current reference stalls, or when a feature leaves the front of the camera or the
+    numbers stop being finite.
+
+    Args:
+        plant: the simulated robot and camera.
+        q0: (n,) initial joints, rad.
+        references: (S, N, 2) reference images, pixels, in the plant's point order.
+        settings: controller settings.
+        estimate: the controller's camera model and depths (eq. 46); ``None`` = true.
+
+    Returns:
+        The run, arrays truncated to the iterations taken.
+    """
+    est = estimate if estimate is not None else Estimate()
+    robot = plant.robot
+    S, N = references.shape[:2]
+    refs = np.ascontiguousarray(references.reshape(S, 2 * N), dtype=float)
+    jac_model = FeatureJacobian.from_pose(
+        plant.K if est.K is None else est.K, plant.bTc if est.bTc is None else est.bTc
+    )
+    true_camera = est.K is None and est.bTc is None
+    true_depths = est.reference_depths is None and est.depth_factor == 1.0
+    ref_depths = est.reference_depths
+    depth_factor = float(est.depth_factor)
+
+    G = plant._projection()
+    P1 = plant._homogeneous_points()
+    n = robot.n
+    cap = settings.max_iterations
+    Q = np.empty((cap + 1, n))
+    T_log = np.empty((cap + 1, 4, 4))
+    F = np.empty((cap + 1, 2 * N))
+    R_idx = np.empty(cap + 1, dtype=np.int64)
+    E = np.empty(cap + 1)
+    fk, jac0 = robot.fkine, robot.jacob0
+    gain_dt = settings.gain * settings.step
+    D = settings.damping**2 * np.eye(n)
+    use_pinv = settings.inverse == "pinv"
+    max_step = settings.max_joint_step
+    thr, thr_last = settings.threshold_px, settings.final_threshold_px
+    window, ratio = settings.stall_window, settings.stall_ratio
+    from scipy.linalg.lapack import dposv
+
+    q = np.array(q0, dtype=float)
+    last = S - 1
+    ref = -1
+    reached = -1
+    best = math.inf
+    best_at = 0
+    reason: StopReason = "iteration_cap"
+    detail = ""
+    k = 0
+    t_start = time.perf_counter()
+    while True:
+        T = fk(q)
+        zp1 = P1 @ (G @ T).T
+        z = zp1[:, 2]
+        if not (np.all(z > 0) and np.all(np.isfinite(zp1))):
+            reason, detail = "diverged", _behind(z, k)
+            k -= 1
+            break
+        uv = zp1[:, :2] / zp1[:, 2:3]
+        f = uv.reshape(-1)
+        if ref < 0:
+            ref = nearest_reference(f, refs)
+        e = f - refs[ref]
+        err = math.sqrt(float(e @ e))
+        while ref < last and err < thr:
+            reached = ref
+            ref += 1
+            e = f - refs[ref]
+            err = math.sqrt(float(e @ e))
+            best, best_at = math.inf, k
+        Q[k] = q
+        T_log[k] = T
+        F[k] = f
+        R_idx[k] = ref
+        E[k] = err
+        if ref == last and err < thr_last:
+            reached = ref
+            reason = "converged"
+            detail = f"reached the last reference ({last}) to {err:.3g} px after {k} iterations"
+            break
+        if err < ratio * best:
+            best, best_at = err, k
+        elif k - best_at >= window:
+            reason = "stalled"
+            detail = (
+                f"stalled on reference {ref} of 0..{last}: the error has stayed at or above "
+                f"{ratio:g} x {best:.4g} px for {window} iterations (now {err:.4g} px)"
+            )
+            break
+        if k == cap:
+            detail = (
+                f"iteration cap {cap} reached while regulating reference {ref} of 0..{last} "
+                f"(error {err:.4g} px)"
+            )
+            break
+        J0 = jac0(q)
+        if true_depths:
+            J = jac_model.evaluate(zp1, uv, z, J0, T) if true_camera else jac_model(uv, z, J0, T)
+        else:
+            zh = ref_depths[ref] if ref_depths is not None else z * depth_factor
+            J = jac_model(uv, zh, J0, T)
+        if use_pinv:
+            dq = np.linalg.pinv(J) @ e
+        else:
+            _, dq, info = dposv(J.T @ J + D, J.T @ e)
+            if info != 0:
+                reason, detail = "diverged", f"singular damped system at iteration {k}"
+                break
+        dq *= -gain_dt
+        if max_step is not None:
+            big = float(np.abs(dq).max())
+            if big > max_step:
+                dq *= max_step / big
+        q = q + dq
+        if not np.all(np.isfinite(q)):
+            reason, detail = "diverged", f"joints not finite after iteration {k}"
+            break
+        k += 1
+    wall = time.perf_counter() - t_start
+    K1 = k + 1
+    return ServoRun(
+        time=np.arange(K1) * settings.step,
+        q=Q[:K1].copy(),
+        poses=T_log[:K1].copy(),
+        features=F[:K1].copy(),
+        reference_index=R_idx[:K1].copy(),
+        error_norm=E[:K1].copy(),
+        converged=reason == "converged",
+        stop_reason=reason,
+        stop_detail=detail,
+        reference_reached=reached,
+        wall_time_s=wall,
+    )
+
+
+def _behind(z: np.ndarray, k: int) -> str:
+    bad = int(np.sum(~(z > 0)))
+    return f"{bad} feature point(s) left the front of the camera at iteration {k}"
