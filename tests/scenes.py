@@ -138,3 +138,27 @@ def fit_pose(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> PoseFit:
 def rotation_angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
     """Geodesic angle of ``Ra^T Rb`` (rad)."""
     return float(np.linalg.norm(Rotation.from_matrix(Ra.T @ Rb).as_rotvec()))
+
+
+CUBE = 0.1 * np.array([[1, 0, 0], [1, 1, 0], [1, 1, 1], [0, 1, 1], [0, 1, 0], [0, 0, 0], [0, 0, 1], [1, 0, 1]], float)
+
+
+def fixed_scene(
+    model: np.ndarray = CUBE,
+    translation: tuple[float, float, float] = (0.1, 0.05, -0.05),
+    rotation: tuple[float, float, float] = (0.0, 0.0, np.radians(30)),
+    rotation2: tuple[float, float, float] | None = (np.radians(30), 0.0, 0.0),
+    desired_rotvec: tuple[float, float, float] = (0.3, -0.8, 0.5),
+    desired_translation: tuple[float, float, float] = (0.1, -0.15, 0.1),
+) -> TrueScene:
+    """A realistic deterministic scene: a 1280x1024 camera 1.5 m from a 10 cm cube."""
+    K = np.array([[1000.0, 20.0, 640.0], [0.0, 1010.0, 512.0], [0.0, 0.0, 1.0]])
+    cT0 = transform(Rotation.from_rotvec([0.4, -0.3, 0.2]).as_matrix(), np.array([-0.05, 0.02, 1.5]))
+    cT1 = cT0 @ transform(Rotation.from_rotvec(desired_rotvec).as_matrix(), np.asarray(desired_translation))
+    motions = LearningMotions(
+        translation=np.asarray(translation, float),
+        rotation=np.asarray(rotation, float),
+        rotation2=None if rotation2 is None else np.asarray(rotation2, float),
+    )
+    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
+    return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)

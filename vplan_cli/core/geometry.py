@@ -86,3 +86,21 @@ def normalising_similarity(uv: np.ndarray) -> np.ndarray:
     spread = float(np.linalg.norm(uv - centre, axis=1).mean())
     s = np.sqrt(2.0) / spread if spread > 0 else 1.0
     return np.array([[s, 0.0, -s * centre[0]], [0.0, s, -s * centre[1]], [0.0, 0.0, 1.0]])
+
+
+def homography_residual_px(src: np.ndarray, dst: np.ndarray) -> float:
+    """RMS transfer error (px) of the best homography ``dst ~ H src`` (normalised DLT).
+
+    Args:
+        src, dst: (N, 2) matched pixels, N >= 4.
+    """
+    Ts, Td = normalising_similarity(src), normalising_similarity(dst)
+    a, b = homogeneous(src) @ Ts.T, homogeneous(dst) @ Td.T
+    A = np.zeros((2 * len(a), 9))
+    A[0::2, 3:6] = -b[:, 2:3] * a
+    A[0::2, 6:9] = b[:, 1:2] * a
+    A[1::2, 0:3] = b[:, 2:3] * a
+    A[1::2, 6:9] = -b[:, 0:1] * a
+    H = np.linalg.inv(Td) @ np.linalg.svd(A)[2][-1].reshape(3, 3) @ Ts
+    mapped = homogeneous(src) @ H.T
+    return float(np.sqrt(np.mean(np.sum((dehomogenise(mapped) - dst) ** 2, axis=1))))

@@ -13,7 +13,12 @@ from typing import Literal
 
 import numpy as np
 
-from vplan_cli.core.geometry import dehomogenise, homogeneous, normalising_similarity
+from vplan_cli.core.geometry import (
+    dehomogenise,
+    homogeneous,
+    homography_residual_px,
+    normalising_similarity,
+)
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
 Center = Literal["paper", "centroid", "origin"]
@@ -26,8 +31,11 @@ MIN_POINTS = 6
 RANK_TOL = 1e-9
 """A singular value below this fraction of the largest counts as zero."""
 
-NULL_GAP_MIN = 3.0
-"""The null vector must be this much better determined than the next direction."""
+MIN_SIGNAL_TO_RESIDUAL = 10.0
+"""The learning translation must move the features this many times their fit residual."""
+
+COPLANAR_RESIDUAL_RATIO = 1.2
+"""Features whose translated image a homography fits this well (vs eq. 18) count as coplanar."""
 
 MIN_ROTATION_DEG = 1.0
 """A learning rotation below this angle does not define an axis."""
@@ -139,14 +147,10 @@ def _null_vector(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _check_null_space(s: np.ndarray, what: str, advice: str) -> None:
-    """Refuse a homogeneous system whose null space is not one-dimensional."""
+    """Refuse a homogeneous system whose null space is not one-dimensional (exactly)."""
     relative = s[-2] / s[0]
-    gap = s[-2] / max(s[-1], np.finfo(float).tiny)
-    if relative < RANK_TOL or gap < NULL_GAP_MIN:
-        msg = (
-            f"{what} (second-smallest singular value {relative:.2g} of the largest, "
-            f"{gap:.2g} times the smallest); {advice}"
-        )
+    if relative < RANK_TOL:
+        msg = f"{what} (second-smallest singular value {relative:.2g} of the largest); {advice}"
         raise DegenerateGeometryError(msg)
 
 
@@ -197,9 +201,9 @@ def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray,
     x, s = _null_vector(A)
     _check_null_space(
         s,
-        "translated: the learning translation does not fix the depths",
-        "translate the end-effector farther (and not along the line of sight) between the "
-        "initial and translated images",
+        "translated: this image does not fix the depths",
+        "it must show a pure translation of the end-effector from the initial pose, large "
+        "enough and not along the line of sight",
     )
     zt, z0 = x[:N], x[N:]
     scale = z0.mean()
@@ -212,6 +216,40 @@ def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray,
         raise DegenerateGeometryError(msg)
     g_t = np.mean(zt[:, None] * pt - z0[:, None] * p0, axis=0)
     return z0, zt, g_t, s
+
+
+def _check_motion_signal(role: str, p0_px: np.ndarray, p_px: np.ndarray, fit: LinearFit, motion: str) -> None:
+    """Refuse a learning motion that pixel noise could explain.
+
+    The features must move well beyond the residual of the model's fit (an estimate
+    of the pixel noise): ``MIN_SIGNAL_TO_RESIDUAL`` times, RMS over the features.
+    """
+    moved = float(np.sqrt(np.mean(np.sum((p_px - p0_px) ** 2, axis=1))))
+    noise = fit.residual_rms_px
+    if moved < MIN_SIGNAL_TO_RESIDUAL * noise:
+        msg = (
+            f"{role}: a pure {motion} explains the motion of the features ({moved:.3g} px RMS) only "
+            f"to {noise:.3g} px; make the learning {motion} larger (and pure) between the initial "
+            f"and {role} images"
+        )
+        raise DegenerateGeometryError(msg)
+
+
+def _check_parallax(p0_px: np.ndarray, pt_px: np.ndarray, fit: LinearFit) -> None:
+    """Refuse features that one homography explains as well as the 3D model (coplanar).
+
+    If a homography maps the initial image onto the translated one about as well as
+    eq. (18) does, the features are (nearly) coplanar and eq. (23)–(24) have no
+    unique solution.
+    """
+    homography = homography_residual_px(p0_px, pt_px)
+    if homography < COPLANAR_RESIDUAL_RATIO * fit.residual_rms_px:
+        msg = (
+            f"features look coplanar: one homography maps initial onto translated to "
+            f"{homography:.3g} px (RMS), as well as the 3D model ({fit.residual_rms_px:.3g} px); "
+            "use a non-coplanar set of at least 6 features"
+        )
+        raise DegenerateGeometryError(msg)
 
 
 # --------------------------------------------------------------------------- §2.2, §2.3
@@ -237,9 +275,9 @@ def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> tuple[np.ndar
         A[r::3, 9 + r] = 1.0
     A[np.arange(3 * N), 12 + np.repeat(np.arange(N), 3)] = -p.ravel()
     x, s = _null_vector(A)
-    if s[-2] / s[0] < RANK_TOL or s[-2] < NULL_GAP_MIN * s[-1]:
+    if s[-2] / s[0] < RANK_TOL:
         spread = np.linalg.svd(wc, compute_uv=False)
-        if spread[-1] / spread[0] < max(COPLANAR_TOL, 10 * s[-1] / s[0]):
+        if spread[-1] / spread[0] < COPLANAR_TOL:
             msg = (
                 f"features are coplanar (smallest spread {spread[-1] / spread[0]:.2g} of the "
                 "largest): the projective motion is not defined; use a non-coplanar set of "
@@ -290,6 +328,9 @@ def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarr
         DegenerateGeometryError: the rotation is too small to define an axis.
     """
     G, g_bar, z, s = projective_motion(w0, pr, role)
+    residual = _pixel_residuals(w0 @ G.T + g_bar, pr_px, T_inv)
+    p0_px = dehomogenise(w0 @ T_inv.T)
+    _check_motion_signal(role, p0_px, pr_px, LinearFit(s, residual), "rotation")
     eig = np.linalg.eigvals(G)
     angle = _rotation_angle_from_eigenvalues(eig)
     if np.degrees(angle) < MIN_ROTATION_DEG:
@@ -302,7 +343,6 @@ def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarr
     T = np.linalg.inv(T_inv)
     g0_px, axis_px, s_axis = virtual_image_point(T_inv @ G @ T, T_inv @ g_bar)
     axis = T @ axis_px
-    residual = _pixel_residuals(w0 @ G.T + g_bar, pr_px, T_inv)
     return RotationEstimate(
         G=G,
         g_bar=g_bar,
@@ -387,6 +427,8 @@ def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Cente
     z0, zt, g_t, s_t = depths_from_translation(p["initial"], p["translated"])
     w0 = z0[:, None] * p["initial"]
     fits = {"translated": LinearFit(s_t, _pixel_residuals(w0 + g_t, px["translated"], T_inv))}
+    _check_motion_signal("translated", px["initial"], px["translated"], fits["translated"], "translation")
+    _check_parallax(px["initial"], px["translated"], fits["translated"])
 
     G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")
     fits["desired"] = LinearFit(s1, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv))
