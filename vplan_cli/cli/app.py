@@ -12,6 +12,7 @@ from typing import Annotated
 import typer
 
 from vplan_cli.cli import stages
+from vplan_cli.cli.figures_cmd import figures
 
 app = typer.Typer(
     name="vplan",
@@ -24,6 +25,7 @@ app = typer.Typer(
 app.command("simulate")(stages.simulate)
 app.command("reconstruct")(stages.reconstruct)
 app.command("plan")(stages.plan)
+app.command("figures")(figures)
 
 
 @app.callback()
