@@ -1,0 +1,200 @@
+"""simulate -> reconstruct -> plan through the command line, and every kind of bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.cli.conftest import PAPER_SCENE
+
+ROLES = ("initial", "translated", "rotated", "desired", "rotated2")
+
+
+@pytest.fixture
+def features(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-def]
+    res = vplan("simulate", PAPER_SCENE, "--out", tmp_path / "sim")
+    assert res.code == 0, res.err
+    return tmp_path / "sim" / "features.json"
+
+
+def _assert_clean_failure(res, code: int, source: str, output: Path, match: str = "") -> None:  # type: ignore[no-untyped-def]
+    assert res.code == code, (res.code, res.err)
+    lines = res.err.strip().splitlines()
+    assert len(lines) == 1, res.err
+    assert lines[0].startswith(f"error: {source}"), lines[0]
+    assert match in lines[0], lines[0]
+    assert "Traceback" not in res.err
+    assert not output.exists()
+    assert not [p for p in output.parent.glob(f".{output.name}*")], "temporary file left behind"
+
+
+def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    data = json.loads(features.read_text())
+    assert set(data["images"]) == set(ROLES)
+    assert [p["id"] for p in data["images"]["initial"]["points"]] == list(range(1, 9))
+    params = tmp_path / "params.json"
+    res = vplan("reconstruct", features, "--out", params)
+    assert res.code == 0, res.err
+    assert json.loads(params.read_text())["center"] == "centroid"
+    traj = tmp_path / "traj.csv"
+    res = vplan("plan", params, "--points", 60, "--out", traj)
+    assert res.code == 0, res.err
+    rows = list(csv.DictReader(traj.open()))
+    assert list(rows[0])[:5] == ["step", "sigma", "id", "u", "v"]
+    assert len(rows) == 62 * 8
+    steps = sorted({int(r["step"]) for r in rows})
+    assert steps == list(range(62))
+    for r in rows:
+        assert float(r["sigma"]) == pytest.approx(int(r["step"]) / 61)
+    first = {int(r["id"]): (float(r["u"]), float(r["v"])) for r in rows if r["step"] == "0"}
+    last = {int(r["id"]): (float(r["u"]), float(r["v"])) for r in rows if r["step"] == "61"}
+    for role, end in (("initial", first), ("desired", last)):
+        for p in data["images"][role]["points"]:
+            assert end[p["id"]] == pytest.approx((p["u"], p["v"]), abs=1e-9)
+
+
+@pytest.mark.parametrize("center", ["centroid", "paper", "origin"])
+def test_every_centre_and_the_direct_plan(tmp_path: Path, features: Path, vplan, center: str) -> None:  # type: ignore[no-untyped-def]
+    params = tmp_path / "params.json"
+    assert vplan("reconstruct", features, "--out", params, "--center", center).code == 0
+    traj = tmp_path / "direct.csv"
+    assert vplan("plan", params, "--points", 0, "--out", traj).code == 0
+    assert len(list(csv.DictReader(traj.open()))) == 2 * 8
+
+
+def test_noise_is_seeded(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    a, b, c = (tmp_path / n for n in "abc")
+    vplan("simulate", PAPER_SCENE, "--out", a, "--noise", 0.5, "--seed", 3)
+    vplan("simulate", PAPER_SCENE, "--out", b, "--noise", 0.5, "--seed", 3)
+    vplan("simulate", PAPER_SCENE, "--out", c)
+    fa, fb, fc = (json.loads((d / "features.json").read_text()) for d in (a, b, c))
+    assert fa == fb
+    ua = np.array([p["u"] for p in fa["images"]["initial"]["points"]])
+    uc = np.array([p["u"] for p in fc["images"]["initial"]["points"]])
+    assert 0.1 < np.std(ua - uc) < 1.5
+
+
+def _features_with(features: Path, tmp_path: Path, edit) -> Path:  # type: ignore[no-untyped-def]
+    data = json.loads(features.read_text())
+    edited = edit(data)
+    path = tmp_path / "bad.json"
+    path.write_text(edited if isinstance(edited, str) else json.dumps(data))
+    return path
+
+
+def _drop_ids(keep: int):  # type: ignore[no-untyped-def]
+    def edit(d: dict) -> None:
+        for img in d["images"].values():
+            img["points"] = img["points"][:keep]
+
+    return edit
+
+
+def _same_as_initial(role: str):  # type: ignore[no-untyped-def]
+    def edit(d: dict) -> None:
+        d["images"][role] = d["images"]["initial"]
+
+    return edit
+
+
+BAD_FEATURES = {
+    "not json": (lambda d: "{not json", "not valid JSON"),
+    "NaN": (lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["u"]), "NaN", 1), "non-finite"),
+    "Infinity": (lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["v"]), "-Infinity", 1), "non-finite"),
+    "string u": (lambda d: d["images"]["initial"]["points"][0].update(u="12px"), "images.initial.points.0.u"),
+    "missing v": (lambda d: d["images"]["translated"]["points"][1].pop("v"), "images.translated.points.1.v"),
+    "missing image": (lambda d: d["images"].pop("desired"), "images.desired"),
+    "negative id": (lambda d: d["images"]["initial"]["points"][0].update(id=-1), "images.initial.points.0.id"),
+    "duplicate id": (lambda d: d["images"]["initial"]["points"][1].update(id=1), "duplicate id 1"),
+    "mismatched ids": (lambda d: d["images"]["desired"]["points"][3].update(id=42), "images.desired: ids [4] missing"),
+    "five points": (_drop_ids(5), "need at least 6"),
+    "no translation": (_same_as_initial("translated"), "translated:"),
+    "no rotation": (_same_as_initial("rotated"), "rotated:"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FEATURES))
+def test_bad_features_fail_cleanly(tmp_path: Path, features: Path, vplan, case: str) -> None:  # type: ignore[no-untyped-def]
+    edit, match = BAD_FEATURES[case]
+    bad = _features_with(features, tmp_path, edit)
+    out = tmp_path / "params.json"
+    res = vplan("reconstruct", bad, "--out", out, "--center", "paper")
+    _assert_clean_failure(res, 1, str(bad), out, match)
+
+
+def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    scene = json.loads(PAPER_SCENE.read_text())
+    for f in scene["features"]:
+        f["position"][2] = 0.0
+        f["position"][0] += 0.01 * f["id"]  # keep eight distinct points on the plane z = 0
+    path = tmp_path / "flat.json"
+    path.write_text(json.dumps(scene))
+    assert vplan("simulate", path, "--out", tmp_path / "sim").code == 0
+    out = tmp_path / "params.json"
+    res = vplan("reconstruct", tmp_path / "sim" / "features.json", "--out", out)
+    _assert_clean_failure(res, 1, str(tmp_path / "sim" / "features.json"), out, "coplanar")
+
+
+def test_missing_and_unreadable_inputs(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "p.json"
+    _assert_clean_failure(vplan("reconstruct", tmp_path / "nope.json", "--out", out), 1, str(tmp_path / "nope.json"), out, "no such file")
+    _assert_clean_failure(vplan("reconstruct", tmp_path, "--out", out), 1, str(tmp_path), out, "directory")
+    traj = tmp_path / "t.csv"
+    _assert_clean_failure(vplan("plan", tmp_path / "nope.json", "--points", 3, "--out", traj), 1, str(tmp_path / "nope.json"), traj)
+
+
+def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    params = tmp_path / "params.json"
+    assert vplan("reconstruct", features, "--out", params).code == 0
+    data = json.loads(params.read_text())
+    data["G01"][1] = [1.0, 2.0]
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(data))
+    traj = tmp_path / "t.csv"
+    _assert_clean_failure(vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "G01.1")
+    data = json.loads(params.read_text())
+    data["initial_depths"] = data["initial_depths"][:-1]
+    bad.write_text(json.dumps(data))
+    _assert_clean_failure(vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "initial_depths")
+
+
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["plan", "{params}", "--points", "-1", "--out", "{out}"], "--points"),
+        (["plan", "{params}", "--points", "x", "--out", "{out}"], "--points"),
+        (["reconstruct", "{features}", "--out", "{out}", "--center", "middle"], "--center"),
+        (["simulate", str(PAPER_SCENE), "--out", "{out}", "--noise", "-2"], "--noise"),
+        (["plan", "{params}", "--points", "3"], "--out"),
+    ],
+)
+def test_bad_usage_exits_2(tmp_path: Path, features: Path, vplan, args: list[str], option: str) -> None:  # type: ignore[no-untyped-def]
+    params = tmp_path / "params.json"
+    vplan("reconstruct", features, "--out", params)
+    out = tmp_path / "out.csv"
+    argv = [a.format(params=params, features=features, out=out) for a in args]
+    res = vplan(*argv)
+    assert res.code == 2, res.err
+    assert len(res.err.strip().splitlines()) == 1 and res.err.startswith("error: "), res.err
+    assert option in res.err
+    assert not out.exists()
+
+
+def test_reconstruct_and_plan_import_no_heavy_module(tmp_path: Path, features: Path) -> None:
+    code = (
+        "import sys; from vplan_cli.cli.main import main\n"
+        f"for argv in (['reconstruct', {str(features)!r}, '--out', {str(tmp_path / 'p.json')!r}],"
+        f" ['plan', {str(tmp_path / 'p.json')!r}, '--points', '5', '--out', {str(tmp_path / 't.csv')!r}]):\n"
+        "    try: main(argv)\n"
+        "    except SystemExit as e: assert e.code == 0, e.code\n"
+        "heavy = sorted(m for m in ('roboticstoolbox', 'cv2', 'matplotlib', 'rosbags', 'spatialmath') if m in sys.modules)\n"
+        "print('HEAVY=' + ','.join(heavy))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip().splitlines()[-1] == "HEAVY=", f"heavy modules imported: {res.stdout}"
