@@ -1,0 +1,344 @@
+"""The bag log of a servo run (CONTRACT.md): writer, and a reader back into arrays.
+
+The kind of bag follows the output name: ``*.bag`` a ROS1 bag; ``*.mcap`` a bare ROS2
+mcap file (the storage file of a rosbag2 bag, readable by rosbags and by the ``mcap``
+library); any other name a ROS2 bag directory with mcap storage. Topics:
+
+============================  ====================================================
+``/vplan/joint_states``       ``sensor_msgs/msg/JointState`` (position, velocity)
+``/vplan/ee_pose``            ``geometry_msgs/msg/PoseStamped`` (frame ``base``)
+``/vplan/features``           ``std_msgs/msg/Float64MultiArray`` (u0, v0, u1, v1, ...)
+``/vplan/reference``          ``std_msgs/msg/Float64MultiArray``, published at the start
+                              and whenever the regulated reference changes
+``/vplan/error_norm``         ``std_msgs/msg/Float64`` (px, against that reference)
+============================  ====================================================
+
+Every message of iteration ``k`` is stamped ``k Δt`` (header stamp and record time), one
+simulated clock for all topics. rosbags is imported inside the functions only.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vplan_cli.errors import InputError, StageError
+from vplan_cli.io.files import atomic_path
+
+JOINT_STATES = "/vplan/joint_states"
+EE_POSE = "/vplan/ee_pose"
+FEATURES = "/vplan/features"
+REFERENCE = "/vplan/reference"
+ERROR_NORM = "/vplan/error_norm"
+TOPICS: dict[str, str] = {
+    JOINT_STATES: "sensor_msgs/msg/JointState",
+    EE_POSE: "geometry_msgs/msg/PoseStamped",
+    FEATURES: "std_msgs/msg/Float64MultiArray",
+    REFERENCE: "std_msgs/msg/Float64MultiArray",
+    ERROR_NORM: "std_msgs/msg/Float64",
+}
+BASE_FRAME = "base"
+
+BagKind = Literal["ros1", "mcap-file", "ros2-dir"]
+
+
+def bag_kind(path: Path) -> BagKind:
+    """The bag format a log path names (CONTRACT.md: by the name)."""
+    if path.suffix == ".bag":
+        return "ros1"
+    if path.suffix == ".mcap":
+        return "mcap-file"
+    return "ros2-dir"
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """What a servo log holds, one row per iteration.
+
+    Attributes:
+        stamps_ns: (M,) simulated clock, ns.
+        joint_names: n joint names.
+        q: (M, n) joint positions, rad.
+        dq: (M, n) joint velocities, rad/s.
+        poses: (M, 4, 4) end-effector poses in the base frame.
+        features: (M, 2N) pixels ``u0, v0, ...`` in id order.
+        reference_index: (M,) reference regulated at each iteration.
+        references: (S, 2N) the reference images, indexed by ``reference_index``.
+        error_norm: (M,) px.
+    """
+
+    stamps_ns: np.ndarray
+    joint_names: list[str]
+    q: np.ndarray
+    dq: np.ndarray
+    poses: np.ndarray
+    features: np.ndarray
+    reference_index: np.ndarray
+    references: np.ndarray
+    error_norm: np.ndarray
+
+
+@dataclass(frozen=True)
+class TopicArrays:
+    """The messages of one topic read back: ``values[k]`` stamped ``stamps_ns[k]``."""
+
+    stamps_ns: np.ndarray
+    values: np.ndarray
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """A servo log read back, one :class:`TopicArrays` per topic.
+
+    Attributes:
+        joint_names: from the first JointState message.
+        joint_states: values (M, n) positions, rad.
+        joint_velocities: values (M, n), rad/s (empty columns when not logged).
+        ee_pose: values (M, 7) ``x, y, z, qx, qy, qz, qw``.
+        features: values (M, 2N).
+        reference: values (R, 2N), one per published reference.
+        error_norm: values (M,).
+    """
+
+    joint_names: list[str]
+    joint_states: TopicArrays
+    joint_velocities: TopicArrays
+    ee_pose: TopicArrays
+    features: TopicArrays
+    reference: TopicArrays
+    error_norm: TopicArrays
+
+
+def _typestore(kind: BagKind) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if kind == "ros1" else Stores.ROS2_HUMBLE)
+
+
+def _quaternions(poses: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_matrix(poses[:, :3, :3]).as_quat())  # x, y, z, w
+
+
+def write_run_log(
+    path: Path, record: RunRecord, progress: Callable[[int, int], None] | None = None
+) -> None:
+    """Write ``record`` as a bag at ``path`` atomically (a temp path renamed at the end).
+
+    Args:
+        path: output; its name selects the format (:func:`bag_kind`).
+        record: the run.
+        progress: called as ``progress(done, total)`` every few hundred iterations.
+
+    Raises:
+        InputError: ``path`` is an existing directory that is not a ROS2 bag, or an
+            existing directory where a file bag is asked for.
+        StageError: the bag cannot be written.
+    """
+    kind = bag_kind(path)
+    if path.is_dir():
+        if kind != "ros2-dir":
+            raise InputError("is a directory, expected a bag file name", path)
+        if not (path / "metadata.yaml").is_file():
+            raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
+    try:
+        with atomic_path(path) as tmp:
+            if kind == "ros1":
+                _write(tmp, kind, record, progress)
+            elif kind == "ros2-dir":
+                _write(tmp, kind, record, progress)
+            else:
+                bagdir = tmp.parent / "rosbag2"
+                _write(bagdir, kind, record, progress)
+                (bagdir / "rosbag2.mcap").replace(tmp)
+                shutil.rmtree(bagdir)
+    except OSError as err:
+        raise StageError(f"cannot write bag: {err}", path) from None
+
+
+def _write(
+    path: Path, kind: BagKind, rec: RunRecord, progress: Callable[[int, int], None] | None
+) -> None:
+    store = _typestore(kind)
+    T = store.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    JointState, PoseStamped = T["sensor_msgs/msg/JointState"], T["geometry_msgs/msg/PoseStamped"]
+    Pose, Point, Quat = (
+        T["geometry_msgs/msg/Pose"],
+        T["geometry_msgs/msg/Point"],
+        T["geometry_msgs/msg/Quaternion"],
+    )
+    Arr, Layout, Dim = (
+        T["std_msgs/msg/Float64MultiArray"],
+        T["std_msgs/msg/MultiArrayLayout"],
+        T["std_msgs/msg/MultiArrayDimension"],
+    )
+    F64 = T["std_msgs/msg/Float64"]
+    ros1 = kind == "ros1"
+    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
+    M, width = rec.features.shape
+    layout = Layout(
+        dim=[Dim(label="points", size=width // 2, stride=width), Dim(label="uv", size=2, stride=2)],
+        data_offset=0,
+    )
+    quats = _quaternions(rec.poses)
+    effort = np.zeros(0)
+
+    def header(ns: int, frame: str) -> Any:
+        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        return Header(seq=0, stamp=stamp, frame_id=frame) if ros1 else Header(stamp=stamp, frame_id=frame)
+
+    if ros1:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        writer: Any = Writer1(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    with writer:
+        conns = {
+            topic: writer.add_connection(topic, msgtype, typestore=store)
+            for topic, msgtype in TOPICS.items()
+        }
+        last_ref = -1
+        for k in range(M):
+            ns = int(rec.stamps_ns[k])
+            p = rec.poses[k]
+            msgs: list[tuple[str, Any]] = [
+                (
+                    JOINT_STATES,
+                    JointState(
+                        header=header(ns, ""),
+                        name=rec.joint_names,
+                        position=rec.q[k],
+                        velocity=rec.dq[k],
+                        effort=effort,
+                    ),
+                ),
+                (
+                    EE_POSE,
+                    PoseStamped(
+                        header=header(ns, BASE_FRAME),
+                        pose=Pose(
+                            position=Point(x=float(p[0, 3]), y=float(p[1, 3]), z=float(p[2, 3])),
+                            orientation=Quat(
+                                x=float(quats[k, 0]),
+                                y=float(quats[k, 1]),
+                                z=float(quats[k, 2]),
+                                w=float(quats[k, 3]),
+                            ),
+                        ),
+                    ),
+                ),
+                (FEATURES, Arr(layout=layout, data=rec.features[k])),
+            ]
+            ref = int(rec.reference_index[k])
+            if ref != last_ref:
+                msgs.append((REFERENCE, Arr(layout=layout, data=rec.references[ref])))
+                last_ref = ref
+            msgs.append((ERROR_NORM, F64(data=float(rec.error_norm[k]))))
+            for topic, msg in msgs:
+                writer.write(conns[topic], ns, serialize(msg, TOPICS[topic]))
+            if progress is not None and (k % 500 == 0 or k == M - 1):
+                progress(k + 1, M)
+
+
+def read_run_log(path: Path) -> RunLog:
+    """Read a servo log written by :func:`write_run_log` (or any bag with its topics).
+
+    Stamps are the record times (ns), equal to the header stamps in logs written here.
+
+    Raises:
+        InputError: naming ``path``: missing, not a bag, or a contract topic absent (the
+            message lists the topics that exist).
+    """
+    if not path.exists():
+        raise InputError("no such file or directory", path)
+    rows: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in TOPICS}
+    try:
+        if path.is_file() and path.suffix == ".mcap":
+            from rosbags.rosbag2 import Reader as Reader2
+
+            store = _typestore("mcap-file")
+            with Reader2(path) as reader2:
+                found = {c.topic: c.msgtype for c in reader2.connections}
+                _check_topics(path, found)
+                conns = [c for c in reader2.connections if c.topic in TOPICS]
+                for conn, ns, raw in reader2.messages(connections=conns):
+                    rows[conn.topic].append((ns, store.deserialize_cdr(raw, conn.msgtype)))
+        else:
+            from rosbags.highlevel import AnyReader
+
+            kind = "ros1" if path.suffix == ".bag" and path.is_file() else "ros2-dir"
+            with AnyReader([path], default_typestore=_typestore(kind)) as reader:
+                found = {c.topic: c.msgtype for c in reader.connections}
+                _check_topics(path, found)
+                conns = [c for c in reader.connections if c.topic in TOPICS]
+                for conn, ns, raw in reader.messages(connections=conns):
+                    rows[conn.topic].append((ns, reader.deserialize(raw, conn.msgtype)))
+    except _read_failures() as err:
+        raise InputError(f"cannot read bag: {err}", path) from None
+
+    def arrays(topic: str, value: Callable[[Any], Any]) -> TopicArrays:
+        got = sorted(rows[topic], key=lambda r: r[0])
+        stamps = np.array([ns for ns, _ in got], dtype=np.int64)
+        return TopicArrays(stamps, np.array([value(m) for _, m in got], dtype=float))
+
+    def pose7(m: Any) -> list[float]:
+        p, o = m.pose.position, m.pose.orientation
+        return [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
+
+    js = rows[JOINT_STATES]
+    return RunLog(
+        joint_names=list(js[0][1].name) if js else [],
+        joint_states=arrays(JOINT_STATES, lambda m: m.position),
+        joint_velocities=arrays(JOINT_STATES, lambda m: m.velocity),
+        ee_pose=arrays(EE_POSE, pose7),
+        features=arrays(FEATURES, lambda m: m.data),
+        reference=arrays(REFERENCE, lambda m: m.data),
+        error_norm=arrays(ERROR_NORM, lambda m: m.data),
+    )
+
+
+def _read_failures() -> tuple[type[BaseException], ...]:
+    """What rosbags raises for a file that is not a (complete) bag."""
+    import struct
+
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Reader1Error
+    from rosbags.rosbag2 import ReaderError as Reader2Error
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import TypesysError
+
+    return (
+        AnyReaderError,
+        Reader1Error,
+        Reader2Error,
+        SerdeError,
+        TypesysError,
+        OSError,
+        ValueError,
+        KeyError,
+        IndexError,
+        AssertionError,
+        struct.error,
+        EOFError,
+    )
+
+
+def _check_topics(path: Path, found: dict[str, str]) -> None:
+    for topic, msgtype in TOPICS.items():
+        if topic not in found:
+            have = ", ".join(f"{t} ({m})" for t, m in sorted(found.items())) or "none"
+            raise InputError(f"no topic '{topic}' in bag (topics: {have})", path)
+        if found[topic] != msgtype:
+            msg = f"topic '{topic}' has type {found[topic]}, expected {msgtype}"
+            raise InputError(msg, path)
