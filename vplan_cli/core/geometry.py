@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vplan_cli.errors import DegenerateGeometryError
 
@@ -34,6 +33,8 @@ def invert(T: np.ndarray) -> np.ndarray:
 
 def rotation_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (rad)."""
+    from scipy.spatial.transform import Rotation  # lazy: scipy.spatial costs ~0.2 s to import
+
     return np.asarray(Rotation.from_rotvec(rotvec).as_matrix())
 
 
@@ -46,6 +47,8 @@ def orthonormalise(R: np.ndarray) -> np.ndarray:
 
 def rotation_angle(R: np.ndarray) -> float:
     """Geodesic angle of a rotation matrix (rad)."""
+    from scipy.spatial.transform import Rotation
+
     return float(np.linalg.norm(Rotation.from_matrix(orthonormalise(R)).as_rotvec()))
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import fractional_matrix_power
 
 from vplan_cli.core.geometry import dehomogenise, homogeneous
 from vplan_cli.errors import DegenerateGeometryError
@@ -34,6 +33,8 @@ def projective_rotation_path(G01: np.ndarray, sigmas: np.ndarray) -> np.ndarray:
     """
     lam, V = np.linalg.eig(G01)
     if np.linalg.cond(V) > EIG_COND_MAX:
+        from scipy.linalg import fractional_matrix_power  # lazy: only this rare path needs scipy
+
         return np.stack([np.real(fractional_matrix_power(G01, float(s))) for s in sigmas])
     V_inv = np.linalg.inv(V)
     powers = np.exp(sigmas[:, None] * np.log(lam.astype(complex))[None, :])
