@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,100 +60,107 @@ def sample_run(
     )
 
 
+Message = tuple[str, str, int, object]
+
+
+def typestore_for(path: Path) -> Any:
+    """The typestore of the bag kind ``path`` names (ROS1 for ``*.bag``, else ROS2)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if path.suffix == ".bag" else Stores.ROS2_HUMBLE)
+
+
+def header(store: Any, ns: int) -> object:
+    """A ``std_msgs/msg/Header`` stamped ``ns``."""
+    T = store.types
+    stamp = T["builtin_interfaces/msg/Time"](sec=int(ns // 10**9), nanosec=int(ns % 10**9))
+    if "seq" in T["std_msgs/msg/Header"].__dataclass_fields__:
+        return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="base")
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id="base")
+
+
+def array_msg(store: Any, values: np.ndarray) -> object:
+    """A ``std_msgs/msg/Float64MultiArray`` holding ``values``."""
+    T = store.types
+    layout = T["std_msgs/msg/MultiArrayLayout"](dim=[], data_offset=0)
+    data = np.asarray(values, dtype=np.float64)
+    return T["std_msgs/msg/Float64MultiArray"](layout=layout, data=data)
+
+
+def joint_state_msg(store: Any, ns: int, q: np.ndarray) -> object:
+    """A ``sensor_msgs/msg/JointState`` with positions ``q``."""
+    empty = np.zeros(0, dtype=np.float64)
+    names = list(JOINT_NAMES[: len(q)])
+    position = np.asarray(q, dtype=np.float64)
+    return store.types["sensor_msgs/msg/JointState"](
+        header=header(store, ns), name=names, position=position, velocity=empty, effort=empty
+    )
+
+
+def pose_msg(store: Any, ns: int, p: np.ndarray) -> object:
+    """A ``geometry_msgs/msg/PoseStamped`` of ``x, y, z, qx, qy, qz, qw``."""
+    T = store.types
+    point = T["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2])
+    quat = T["geometry_msgs/msg/Quaternion"](x=p[3], y=p[4], z=p[5], w=p[6])
+    body = T["geometry_msgs/msg/Pose"](position=point, orientation=quat)
+    return T["geometry_msgs/msg/PoseStamped"](header=header(store, ns), pose=body)
+
+
+def run_messages(store: Any, run: SampleRun) -> list[Message]:
+    """Every message of ``run`` on the five topics, in stamp order."""
+    F64, ARR = "std_msgs/msg/Float64", "std_msgs/msg/Float64MultiArray"
+    out: list[Message] = []
+    for k, ns in enumerate(run.stamps.tolist()):
+        js = joint_state_msg(store, ns, run.joints[k])
+        out.append(("/vplan/joint_states", "sensor_msgs/msg/JointState", ns, js))
+        out.append(
+            (
+                "/vplan/ee_pose",
+                "geometry_msgs/msg/PoseStamped",
+                ns,
+                pose_msg(store, ns, run.poses[k]),
+            )
+        )
+        out.append(("/vplan/features", ARR, ns, array_msg(store, run.features[k])))
+        err = store.types[F64](data=float(run.error_norms[k]))
+        out.append(("/vplan/error_norm", F64, ns, err))
+    for j, ns in enumerate(run.reference_stamps.tolist()):
+        out.append(("/vplan/reference", ARR, ns, array_msg(store, run.references[j])))
+    out.sort(key=lambda m: m[2])
+    return out
+
+
+def write_bag(path: Path, messages: list[Message], store: Any, storage: str = "mcap") -> Path:
+    """Write ``messages`` as a ROS1 bag (``*.bag``) or a ROS2 bag directory (mcap or sqlite3)."""
+    if path.suffix == ".bag":
+        from rosbags.rosbag1 import Writer as Writer1
+
+        with Writer1(path) as writer1:
+            conns = {}
+            for topic, typ, _, _ in messages:
+                if topic not in conns:
+                    conns[topic] = writer1.add_connection(topic, typ, typestore=store)
+            for topic, typ, ns, msg in messages:
+                writer1.write(conns[topic], ns, store.serialize_ros1(msg, typ))
+        return path
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer2(path, version=9, storage_plugin=plugin) as writer2:
+        conns = {}
+        for topic, typ, _, _ in messages:
+            if topic not in conns:
+                conns[topic] = writer2.add_connection(topic, typ, typestore=store)
+        for topic, typ, ns, msg in messages:
+            writer2.write(conns[topic], ns, store.serialize_cdr(msg, typ))
+    return path
+
+
 def write_sample_bag(
     path: Path, run: SampleRun, *, skip: tuple[str, ...] = (), storage: str = "mcap"
 ) -> Path:
-    """Write ``run`` as a ROS1 bag (``*.bag``) or a ROS2 bag directory (mcap or sqlite3)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    ros1 = path.suffix == ".bag"
-    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    T = store.types
-    Header = T["std_msgs/msg/Header"]
-    Time = T["builtin_interfaces/msg/Time"]
-    Layout = T["std_msgs/msg/MultiArrayLayout"]
-
-    def header(ns: int) -> object:
-        stamp = Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
-        return (
-            Header(seq=0, stamp=stamp, frame_id="base")
-            if ros1
-            else Header(stamp=stamp, frame_id="base")
-        )
-
-    def array(values: np.ndarray) -> object:
-        return T["std_msgs/msg/Float64MultiArray"](
-            layout=Layout(dim=[], data_offset=0), data=np.asarray(values, dtype=np.float64)
-        )
-
-    def joint_state(ns: int, q: np.ndarray) -> object:
-        empty = np.zeros(0, dtype=np.float64)
-        return T["sensor_msgs/msg/JointState"](
-            header=header(ns),
-            name=list(JOINT_NAMES),
-            position=np.asarray(q, dtype=np.float64),
-            velocity=empty,
-            effort=empty,
-        )
-
-    def pose(ns: int, p: np.ndarray) -> object:
-        Point, Quat = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
-        body = T["geometry_msgs/msg/Pose"](
-            position=Point(x=p[0], y=p[1], z=p[2]), orientation=Quat(x=p[3], y=p[4], z=p[5], w=p[6])
-        )
-        return T["geometry_msgs/msg/PoseStamped"](header=header(ns), pose=body)
-
-    messages: list[tuple[str, str, int, object]] = []
-    for k, ns in enumerate(run.stamps.tolist()):
-        messages.append(
-            (
-                "/vplan/joint_states",
-                "sensor_msgs/msg/JointState",
-                ns,
-                joint_state(ns, run.joints[k]),
-            )
-        )
-        messages.append(
-            ("/vplan/ee_pose", "geometry_msgs/msg/PoseStamped", ns, pose(ns, run.poses[k]))
-        )
-        messages.append(
-            ("/vplan/features", "std_msgs/msg/Float64MultiArray", ns, array(run.features[k]))
-        )
-        messages.append(
-            (
-                "/vplan/error_norm",
-                "std_msgs/msg/Float64",
-                ns,
-                T["std_msgs/msg/Float64"](data=float(run.error_norms[k])),
-            )
-        )
-    for j, ns in enumerate(run.reference_stamps.tolist()):
-        messages.append(
-            ("/vplan/reference", "std_msgs/msg/Float64MultiArray", ns, array(run.references[j]))
-        )
-    messages.sort(key=lambda m: m[2])
-    messages = [m for m in messages if m[0] not in skip]
-
-    if ros1:
-        from rosbags.rosbag1 import Writer as Writer1
-
-        with Writer1(path) as writer:
-            conns = {}
-            for topic, typ, _, _ in messages:
-                if topic not in conns:
-                    conns[topic] = writer.add_connection(topic, typ, typestore=store)
-            for topic, typ, ns, msg in messages:
-                writer.write(conns[topic], ns, store.serialize_ros1(msg, typ))
-    else:
-        from rosbags.rosbag2 import StoragePlugin
-        from rosbags.rosbag2 import Writer as Writer2
-
-        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-        with Writer2(path, version=9, storage_plugin=plugin) as writer:
-            conns = {}
-            for topic, typ, _, _ in messages:
-                if topic not in conns:
-                    conns[topic] = writer.add_connection(topic, typ, typestore=store)
-            for topic, typ, ns, msg in messages:
-                writer.write(conns[topic], ns, store.serialize_cdr(msg, typ))
-    return path
+    """Write ``run`` (without the topics in ``skip``) as a bag of the kind ``path`` names."""
+    store = typestore_for(path)
+    messages = [m for m in run_messages(store, run) if m[0] not in skip]
+    return write_bag(path, messages, store, storage)
