@@ -11,8 +11,9 @@ from typing import Annotated
 
 import typer
 
-from vplan_cli.cli import stages
+from vplan_cli.cli import capture_cmd, stages
 from vplan_cli.cli.figures_cmd import figures
+from vplan_cli.cli import servo_cmd
 
 app = typer.Typer(
     name="vplan",
@@ -23,9 +24,12 @@ app = typer.Typer(
 )
 
 app.command("simulate")(stages.simulate)
+app.command("capture")(capture_cmd.capture)
+app.command("extract")(capture_cmd.extract)
 app.command("reconstruct")(stages.reconstruct)
 app.command("plan")(stages.plan)
 app.command("figures")(figures)
+app.command("servo")(servo_cmd.servo)
 
 
 @app.callback()

@@ -11,6 +11,9 @@ from pydantic import Field, FiniteFloat, field_validator, model_validator
 from vplan_cli.core.simulation import LearningMotions
 from vplan_cli.io.common import Matrix3, Model, Pose, Vec3
 
+APRILTAG_36H11_COUNT = 587
+"""Number of ids in the AprilTag 36h11 family."""
+
 
 class Camera(Model):
     """A pinhole camera fixed in the robot base frame (eye-to-hand)."""
@@ -108,15 +111,47 @@ class Tag(Model):
 
     id: Annotated[int, Field(ge=0)]
     normal: Vec3 = Field(description="outward normal of the tag face, end-effector frame")
-    up: Vec3 = Field(description="direction of the tag's top edge, end-effector frame")
+    up: Vec3 = Field(
+        description="direction from the tag centre towards its top edge as the tag is read, "
+        "end-effector frame (projected onto the tag plane; must not be parallel to normal)"
+    )
+
+    @model_validator(mode="after")
+    def _frame(self) -> Tag:
+        n, u = np.asarray(self.normal, dtype=float), np.asarray(self.up, dtype=float)
+        if np.linalg.norm(n) < 1e-12:
+            msg = "normal must be non-zero"
+            raise ValueError(msg)
+        cross, scale = float(np.linalg.norm(np.cross(n, u))), float(np.linalg.norm(n))
+        if cross <= 1e-6 * scale * max(float(np.linalg.norm(u)), 1e-12):
+            msg = "up must not be zero or parallel to normal"
+            raise ValueError(msg)
+        return self
 
 
 class Markers(Model):
-    """Fiducials that let a scene be rendered as images."""
+    """Fiducials that let a scene be rendered as images (AprilTag 36h11, CONTRACT.md)."""
 
     dictionary: Literal["apriltag_36h11"] = "apriltag_36h11"
-    size_m: Annotated[float, Field(gt=0)] = Field(description="black square side, metres")
-    tags: list[Tag]
+    size_m: Annotated[float, Field(gt=0)] = Field(
+        description="black square side (8 of the tag's 10 cells), metres"
+    )
+    quiet_zone_cells: Annotated[int, Field(ge=1, le=8)] = Field(
+        1, description="white border around the black square, in tag cells (size_m / 8)"
+    )
+    tags: list[Tag] = Field(min_length=1)
+
+    @field_validator("tags")
+    @classmethod
+    def _unique_ids(cls, tags: list[Tag]) -> list[Tag]:
+        ids = [t.id for t in tags]
+        if len(set(ids)) != len(ids):
+            msg = f"duplicate tag ids {sorted({i for i in ids if ids.count(i) > 1})}"
+            raise ValueError(msg)
+        if max(ids) >= APRILTAG_36H11_COUNT:
+            msg = f"AprilTag 36h11 has ids 0..{APRILTAG_36H11_COUNT - 1}, got {max(ids)}"
+            raise ValueError(msg)
+        return tags
 
 
 class Imaging(Model):
@@ -125,6 +160,9 @@ class Imaging(Model):
     noise_grey: Annotated[float, Field(ge=0)] = Field(0.0, description="sensor noise sigma, grey levels")
     blur_px: Annotated[float, Field(ge=0)] = Field(0.0, description="Gaussian blur sigma, px")
     background_grey: Annotated[int, Field(ge=0, le=255)] = 128
+    supersample: Annotated[int, Field(ge=1, le=32)] = Field(
+        8, description="anti-aliasing: s x s point samples of the ideal tags per pixel"
+    )
 
 
 class Scene(Model):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from pydantic import BaseModel
 
+from vplan_cli.io.capture import Capture
 from vplan_cli.io.features import Features
 from vplan_cli.io.params import Params
 from vplan_cli.io.scene import Scene
@@ -25,6 +26,7 @@ def file_models() -> dict[str, type[BaseModel]]:
         "features": Features,
         "params": Params,
         "trajectory-row": TrajectoryRow,
+        "capture": Capture,
     }
 
 

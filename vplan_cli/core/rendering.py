@@ -1,0 +1,363 @@
+"""Rendering of the learning images: AprilTag fiducials seen by a pinhole camera with skew.
+
+Each tag is drawn as its true perspective image. The tag plane maps to the image by the
+homography ``H = K [r1 r2 t]`` (the plane-induced form of eq. 8, skew included: OpenCV's
+projection ignores skew, so none of it is used here). Every pixel is the mean of
+``s x s`` point samples of the ideal tag pattern (box-filter anti-aliasing), tags are
+composited over a uniform background, then optionally blurred (optics) and corrupted by
+Gaussian sensor noise before quantisation to 8 bits.
+
+Pixel convention: integer ``(u, v)`` is the centre of pixel ``(row v, column u)``, the
+convention of OpenCV's detectors, so that detected corners compare directly with
+:func:`vplan_cli.core.geometry.project`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vplan_cli.core.geometry import invert, transform
+from vplan_cli.errors import DegenerateGeometryError, InputError
+
+APRILTAG_36H11_BITS = 6
+"""Data bits per side of an AprilTag 36h11 tag; with its black border the square has 8 cells."""
+
+
+@dataclass(frozen=True)
+class TagModel:
+    """A square tag rigidly attached to the end-effector.
+
+    Attributes:
+        id: tag id (= feature id).
+        eTt: (4, 4) pose of the tag frame in the end-effector frame: origin at the tag
+            centre, x to the right and y up as the tag is read, z along the outward normal.
+        size_m: side of the black square, metres.
+    """
+
+    id: int
+    eTt: np.ndarray
+    size_m: float
+
+
+@dataclass(frozen=True)
+class TagView:
+    """One tag in one image: its pattern and the homography from pattern cells to pixels."""
+
+    id: int
+    pattern: np.ndarray
+    H: np.ndarray
+    depth: float
+
+    def outline(self) -> np.ndarray:
+        """(4, 2) pixels of the pattern's outer corners (quiet zone included), clockwise."""
+        n = self.pattern.shape[0]
+        return apply_homography(self.H, np.array([[0.0, 0.0], [n, 0.0], [n, n], [0.0, n]]))
+
+    def black_corners(self, border_cells: int) -> np.ndarray:
+        """(4, 2) pixels of the black square's corners in the order OpenCV's aruco reports them.
+
+        Top-left, top-right, bottom-right, bottom-left of the tag as read.
+        """
+        n = self.pattern.shape[0]
+        a, b = float(border_cells), float(n - border_cells)
+        return apply_homography(self.H, np.array([[a, a], [b, a], [b, b], [a, b]]))
+
+
+def tag_frame(centre: np.ndarray, normal: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """The tag frame ``eTt`` from its centre, outward normal and up direction.
+
+    ``up`` is projected onto the tag plane; ``right = up x normal`` so that the frame
+    (right, up, normal) is right-handed.
+
+    Raises:
+        InputError: ``normal`` is zero or ``up`` is (nearly) parallel to it.
+    """
+    n = np.asarray(normal, dtype=float)
+    if np.linalg.norm(n) < 1e-12:
+        raise InputError("tag normal must be non-zero")
+    n = n / np.linalg.norm(n)
+    u = np.asarray(up, dtype=float)
+    u = u - (u @ n) * n
+    if np.linalg.norm(u) < 1e-6 * max(1.0, float(np.linalg.norm(up))):
+        raise InputError("tag up direction must not be parallel to its normal")
+    u = u / np.linalg.norm(u)
+    r = np.cross(u, n)
+    return transform(np.column_stack([r, u, n]), np.asarray(centre, dtype=float))
+
+
+def tag_models(
+    ids: np.ndarray, centres: np.ndarray, normals: np.ndarray, ups: np.ndarray, size_m: float
+) -> list[TagModel]:
+    """Tags from (N,) ids and (N, 3) centres, normals and up directions (end-effector frame).
+
+    Raises:
+        InputError: a normal is zero or an up direction is parallel to its normal.
+    """
+    models = []
+    for tag_id, c, n, u in zip(ids, centres, normals, ups, strict=True):
+        try:
+            eTt = tag_frame(c, n, u)
+        except InputError as err:
+            raise InputError(f"markers.tags id {int(tag_id)}: {err.message}") from None
+        models.append(TagModel(id=int(tag_id), eTt=eTt, size_m=size_m))
+    return models
+
+
+def tag_pattern(tag_id: int, border_cells: int = 1) -> np.ndarray:
+    """The AprilTag 36h11 pattern of ``tag_id``, one pixel per cell, 0 black / 255 white.
+
+    The 8x8 black-bordered code is surrounded by ``border_cells`` white quiet-zone cells
+    (one cell is the AprilTag standard).
+
+    Raises:
+        InputError: the id is not in the dictionary.
+    """
+    import cv2
+
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    count = int(dictionary.bytesList.shape[0])
+    if not 0 <= tag_id < count:
+        msg = f"tag id {tag_id} is not in AprilTag 36h11 (ids 0..{count - 1})"
+        raise InputError(msg)
+    cells = APRILTAG_36H11_BITS + 2
+    code = cv2.aruco.generateImageMarker(dictionary, tag_id, cells, borderBits=1)
+    return np.pad(np.asarray(code, dtype=np.uint8), border_cells, constant_values=255)
+
+
+def tag_homography(K: np.ndarray, cTt: np.ndarray, cell_m: float, n_cells: int) -> np.ndarray:
+    """Homography from pattern cell coordinates to pixels, ``H = K [r1 r2 t] A``.
+
+    Pattern coordinates ``(x, y)`` run over ``[0, n_cells]^2``, x to the right and y down
+    as the tag is read; ``A`` maps them to the tag plane (metres, y up, origin at the centre).
+    """
+    half = n_cells * cell_m / 2.0
+    A = np.array([[cell_m, 0.0, -half], [0.0, -cell_m, half], [0.0, 0.0, 1.0]])
+    plane = np.column_stack([cTt[:3, 0], cTt[:3, 1], cTt[:3, 3]])
+    return np.asarray(K @ plane @ A)
+
+
+def apply_homography(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(M, 2) points mapped by a 3x3 homography."""
+    w = np.column_stack([xy, np.ones(len(xy))]) @ H.T
+    return np.asarray(w[:, :2] / w[:, 2:3])
+
+
+def tag_views(
+    K: np.ndarray,
+    bTc: np.ndarray,
+    bTe: np.ndarray,
+    tags: list[TagModel],
+    border_cells: int = 1,
+) -> list[TagView]:
+    """Every tag as seen by the camera with the end-effector at ``bTe``.
+
+    Raises:
+        DegenerateGeometryError: a tag is (partly) behind the camera or shows its back.
+    """
+    cTe = invert(bTc) @ bTe
+    views = []
+    for tag in tags:
+        cTt = cTe @ tag.eTt
+        n_cells = APRILTAG_36H11_BITS + 2 + 2 * border_cells
+        cell_m = tag.size_m / (APRILTAG_36H11_BITS + 2)
+        half = n_cells * cell_m / 2.0
+        corners = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]])
+        depth = corners @ cTt[:3, :3].T + cTt[:3, 3]
+        if np.any(depth[:, 2] <= 1e-6):
+            msg = f"tag {tag.id} is (partly) behind the camera"
+            raise DegenerateGeometryError(msg)
+        if cTt[:3, 2] @ cTt[:3, 3] >= 0:
+            msg = f"tag {tag.id} faces away from the camera"
+            raise DegenerateGeometryError(msg)
+        pattern = tag_pattern(tag.id, border_cells)
+        H = tag_homography(K, cTt, cell_m, n_cells)
+        views.append(TagView(id=tag.id, pattern=pattern, H=H, depth=float(cTt[2, 3])))
+    return views
+
+
+def sample_offsets(supersample: int) -> np.ndarray:
+    """(s^2, 2) sub-pixel sample offsets in (-0.5, 0.5): an n-rooks pattern.
+
+    Every sample has its own column and its own row (the rows are a fixed permutation of
+    the columns), so an edge of any direction sees ``s^2`` coverage levels, not ``s``
+    as with a regular grid: axis-aligned edges are placed to ``1 / s^2`` px.
+    """
+    m = supersample * supersample
+    k = np.arange(m)
+    step = next(p for p in (0.6180339887 * m, 0.38 * m, 1.0) if np.gcd(int(p), m) == 1 or p == 1.0)
+    perm = (k * int(step)) % m
+    return np.column_stack([(k + 0.5) / m - 0.5, (perm + 0.5) / m - 0.5])
+
+
+def _coverage(
+    view: TagView, u0: int, v0: int, w: int, h: int, supersample: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area coverage and mean pattern value (premultiplied) of a tag over a pixel window."""
+    Hinv = np.linalg.inv(view.H)
+    n = view.pattern.shape[0]
+    pattern = view.pattern.astype(float)
+    uu, vv = np.meshgrid(np.arange(u0, u0 + w, dtype=float), np.arange(v0, v0 + h, dtype=float))
+    alpha = np.zeros((h, w))
+    value = np.zeros((h, w))
+    for du, dv in sample_offsets(supersample):
+        us, vs = uu + du, vv + dv
+        den = Hinv[2, 0] * us + Hinv[2, 1] * vs + Hinv[2, 2]
+        x = (Hinv[0, 0] * us + Hinv[0, 1] * vs + Hinv[0, 2]) / den
+        y = (Hinv[1, 0] * us + Hinv[1, 1] * vs + Hinv[1, 2]) / den
+        inside = (x >= 0) & (x < n) & (y >= 0) & (y < n)
+        ix = np.clip(np.floor(x).astype(int), 0, n - 1)
+        iy = np.clip(np.floor(y).astype(int), 0, n - 1)
+        alpha += inside
+        value += np.where(inside, pattern[iy, ix], 0.0)
+    count = supersample * supersample
+    return alpha / count, value / count
+
+
+def render_tags(
+    width: int,
+    height: int,
+    views: list[TagView],
+    background_grey: float = 128.0,
+    supersample: int = 8,
+) -> np.ndarray:
+    """The noise-free irradiance image (float, grey levels) of the tags over the background."""
+    if supersample < 1:
+        raise InputError(f"supersample must be >= 1, got {supersample}")
+    image = np.full((height, width), float(background_grey))
+    for view in sorted(views, key=lambda v: -v.depth):  # far to near
+        outline = view.outline()
+        u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
+        v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
+        u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
+        v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
+        if u1 <= u0 or v1 <= v0:
+            continue
+        alpha, value = _coverage(view, u0, v0, u1 - u0, v1 - v0, supersample)
+        window = image[v0:v1, u0:u1]
+        image[v0:v1, u0:u1] = window * (1.0 - alpha) + value
+    return image
+
+
+def sensor_image(
+    irradiance: np.ndarray,
+    blur_px: float = 0.0,
+    noise_grey: float = 0.0,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Optics blur (Gaussian, sigma in px), sensor noise (grey levels) and 8-bit quantisation."""
+    import cv2
+
+    image: np.ndarray = irradiance.astype(np.float32)
+    if blur_px > 0:
+        image = cv2.GaussianBlur(
+            image, (0, 0), sigmaX=blur_px, sigmaY=blur_px, borderType=cv2.BORDER_REPLICATE
+        )
+    if noise_grey > 0:
+        rng = rng if rng is not None else np.random.default_rng(0)
+        image = image + rng.normal(0.0, noise_grey, image.shape).astype(np.float32)
+    return np.asarray(np.clip(np.rint(image), 0, 255).astype(np.uint8))
+
+
+def _convex_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two convex polygons (M, 2) overlap (separating axis theorem)."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for ex, ey in edges:
+            axis = np.array([-ey, ex])
+            pa, pb = a @ axis, b @ axis
+            if pa.max() <= pb.min() or pb.max() <= pa.min():
+                return False
+    return True
+
+
+def visibility_problems(
+    width: int, height: int, views: list[TagView], margin_px: float = 2.0
+) -> list[str]:
+    """What keeps the tags of one image from being detected: outside the sensor, overlapping.
+
+    The outline includes the white quiet zone, which must be seen whole.
+    """
+    problems = []
+    outlines = {v.id: v.outline() for v in views}
+    for tag_id, quad in outlines.items():
+        lo, hi = quad.min(axis=0), quad.max(axis=0)
+        if (
+            lo[0] < margin_px
+            or lo[1] < margin_px
+            or hi[0] > width - 1 - margin_px
+            or hi[1] > height - 1 - margin_px
+        ):
+            problems.append(f"tag {tag_id} is not wholly inside the {width}x{height} image")
+    ids = sorted(outlines)
+    for i, a in enumerate(ids):
+        for b in ids[i + 1 :]:
+            if _convex_overlap(outlines[a], outlines[b]):
+                problems.append(f"tags {a} and {b} overlap")
+    return problems
+
+
+PUMA560_PEDESTAL_M = 0.6718
+"""d1 of roboticstoolbox's Puma560, absent from the 1996 MATLAB model of the paper (NOTES.md)."""
+
+PUMA560_CONFIGS = tuple(a + b + c for a in "lr" for b in "ud" for c in "nf")
+
+
+def robot_through_poses(
+    q_initial: np.ndarray,
+    poses: dict[str, np.ndarray],
+    limits: np.ndarray,
+    remove_pedestal: bool = True,
+    tolerance_m: float = 1e-6,
+) -> dict[str, np.ndarray]:
+    """Joints that put the PUMA560's end-effector at every learning pose (analytic IK).
+
+    ``initial`` must be the forward kinematics of ``q_initial``; every other pose is
+    solved with ``ikine_a`` in each of its 8 configurations and the solution within the
+    joint limits nearest ``q_initial`` is kept.
+
+    Raises:
+        InputError: ``q_initial`` does not give the initial pose, or a pose is out of reach.
+    """
+    import roboticstoolbox as rtb
+    from spatialmath import SE3
+
+    robot = rtb.models.DH.Puma560()
+    if remove_pedestal:
+        robot.base = SE3(0, 0, -PUMA560_PEDESTAL_M)
+    q0 = np.asarray(q_initial, dtype=float)
+    T0 = np.asarray(robot.fkine(q0).A)
+    if "initial" in poses:
+        dt = float(np.linalg.norm(T0[:3, 3] - poses["initial"][:3, 3]))
+        dr = float(np.abs(T0[:3, :3] - poses["initial"][:3, :3]).max())
+        if dt > tolerance_m or dr > 1e-6:
+            msg = (
+                f"robot.q_initial puts the end-effector {dt * 1000:.3g} mm / {dr:.2g} (rotation "
+                "entries) away from initial_pose; they must agree"
+            )
+            raise InputError(msg)
+    joints: dict[str, np.ndarray] = {}
+    for role, T in poses.items():
+        if role == "initial":
+            joints[role] = q0
+            continue
+        best: np.ndarray | None = None
+        for config in PUMA560_CONFIGS:
+            sol = robot.ikine_a(SE3(T, check=False), config)
+            if not sol.success:
+                continue
+            raw = np.asarray(sol.q, dtype=float)
+            nearest = (raw - q0 + np.pi) % (2 * np.pi) - np.pi + q0  # the turns nearest q_initial
+            for q in (nearest, raw):
+                if np.abs(np.asarray(robot.fkine(q).A) - T).max() > tolerance_m:
+                    continue
+                if np.any(q < limits[:, 0]) or np.any(q > limits[:, 1]):
+                    continue
+                if best is None or np.abs(q - q0).sum() < np.abs(best - q0).sum():
+                    best = q
+        if best is None:
+            msg = f"learning pose '{role}' is out of reach of the puma560 within the joint limits"
+            raise InputError(msg)
+        joints[role] = best
+    return joints

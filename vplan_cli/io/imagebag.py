@@ -1,0 +1,528 @@
+"""Recorded camera bags: write learning frames to a bag, read selected frames back.
+
+Formats: ``*.bag`` is a ROS1 bag; anything else a ROS2 bag (a directory) with mcap or
+sqlite3 storage. Reading goes through rosbags' ``AnyReader``, which also opens bare
+``*.mcap`` and ``*.db3`` storage files. Messages: ``sensor_msgs/msg/Image`` (mono8, bgr8,
+rgb8) or ``sensor_msgs/msg/CompressedImage`` (png, jpeg) on the image topic, and
+``sensor_msgs/msg/CameraInfo`` (its ROI offsets and intrinsics) on the camera-info topic.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from vplan_cli.errors import InputError, StageError
+from vplan_cli.io.files import atomic_path
+
+BagStorage = Literal["ros1", "mcap", "sqlite3"]
+ImageMsgType = Literal["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"]
+
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
+
+IMAGE_TOPIC = "/camera/image_raw"
+COMPRESSED_TOPIC = "/camera/image_raw/compressed"
+CAMERA_INFO_TOPIC = "/camera/camera_info"
+
+ENCODINGS = ("mono8", "bgr8", "rgb8")
+CHANNELS = {"mono8": 1, "bgr8": 3, "rgb8": 3}
+COMPRESSED_FORMATS = ("png", "jpeg")
+
+Progress = Callable[[int, int], None]
+"""Called as ``progress(messages_done, messages_total)`` while a bag is read."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One camera frame to record.
+
+    Attributes:
+        image: (h, w) or (h, w, 3) uint8, the ROI's pixels (BGR when colour).
+        stamp_ns: header stamp and log time, ns.
+        sensor_size: (width, height) of the full sensor.
+        roi_offset: (x_offset, y_offset) of the image in the sensor.
+        K: 3x3 intrinsics of the full sensor (CameraInfo ``k``).
+        frame_id: the camera's frame id.
+    """
+
+    image: np.ndarray
+    stamp_ns: int
+    sensor_size: tuple[int, int]
+    roi_offset: tuple[int, int] = (0, 0)
+    K: np.ndarray | None = None
+    frame_id: str = "camera"
+
+
+@dataclass(frozen=True)
+class FrameSpec:
+    """Which message of the image topic: a 0-based index, or seconds from the bag's start."""
+
+    index: int | None = None
+    seconds: float | None = None
+    text: str = ""
+
+    @classmethod
+    def parse(cls, text: str) -> FrameSpec:
+        """``3`` (an index) or ``@12.5`` (seconds, the nearest message).
+
+        Raises:
+            ValueError: neither form, negative, or not finite.
+        """
+        spec = text.strip()
+        if spec.startswith("@"):
+            seconds = float(spec[1:])
+            if not np.isfinite(seconds) or seconds < 0:
+                msg = f"time must be a finite number of seconds >= 0, got {spec!r}"
+                raise ValueError(msg)
+            return cls(seconds=seconds, text=spec)
+        if not spec.lstrip("+").isdigit():
+            msg = f"expected a 0-based message index (3) or @SECONDS (@12.5), got {spec!r}"
+            raise ValueError(msg)
+        return cls(index=int(spec), text=spec)
+
+
+@dataclass(frozen=True)
+class CameraInfoRecord:
+    """The fields of a CameraInfo message vplan keeps."""
+
+    width: int
+    height: int
+    roi_offset: tuple[int, int]
+    K: np.ndarray | None
+    distortion_model: str
+    D: tuple[float, ...]
+    frame_id: str
+
+
+@dataclass(frozen=True)
+class BagImage:
+    """One frame read from a bag.
+
+    Attributes:
+        image: uint8 (h, w) or (h, w, 3) BGR.
+        encoded: the original bytes for a CompressedImage (written out unchanged), else None.
+        encoding: mono8, bgr8, rgb8, png or jpeg.
+        index: 0-based message index on the topic.
+        time_ns: log time of the message, ns.
+        bag_time_s: log time from the bag's start, s.
+        stamp_ns: header stamp, ns.
+        camera: the CameraInfo nearest in time, when a camera-info topic was given.
+    """
+
+    image: np.ndarray
+    encoded: bytes | None
+    encoding: str
+    index: int
+    time_ns: int
+    bag_time_s: float
+    stamp_ns: int
+    camera: CameraInfoRecord | None = None
+
+    @property
+    def roi_offset(self) -> tuple[int, int]:
+        """(x_offset, y_offset) of the image in the full sensor (0, 0 without CameraInfo)."""
+        return (0, 0) if self.camera is None else self.camera.roi_offset
+
+
+@dataclass(frozen=True)
+class BagRead:
+    """The frames picked from a bag, by role, and what the bag held."""
+
+    frames: dict[str, BagImage]
+    storage: BagStorage
+    message_type: str
+    message_count: int
+    topics: dict[str, str] = field(default_factory=dict)
+
+
+def storage_for(path: Path, storage: str | None = None) -> BagStorage:
+    """The bag format of an output path: ``*.bag`` ROS1; else ROS2, mcap unless told sqlite3.
+
+    Raises:
+        InputError: a ROS2 storage asked for a ``*.bag`` path, or an unknown storage.
+    """
+    if path.suffix == ".bag":
+        if storage not in (None, "ros1"):
+            raise InputError(
+                f"{storage} is a ROS2 storage; a *.bag path is a ROS1 bag", "--bag-storage"
+            )
+        return "ros1"
+    if storage in (None, "mcap"):
+        return "mcap"
+    if storage == "sqlite3":
+        return "sqlite3"
+    raise InputError(f"expected mcap or sqlite3, got {storage!r}", "--bag-storage")
+
+
+def _typestore(storage: BagStorage) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if storage == "ros1" else Stores.ROS2_HUMBLE)
+
+
+def _header(ts: Any, storage: BagStorage, stamp_ns: int, frame_id: str, seq: int) -> Any:
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
+    if storage == "ros1":
+        return Header(seq=seq, stamp=stamp, frame_id=frame_id)
+    return Header(stamp=stamp, frame_id=frame_id)
+
+
+def _image_msg(ts: Any, header: Any, image: np.ndarray) -> Any:
+    colour = image.ndim == 3
+    h, w = image.shape[:2]
+    return ts.types[IMAGE](
+        header=header,
+        height=h,
+        width=w,
+        encoding="bgr8" if colour else "mono8",
+        is_bigendian=0,
+        step=w * (3 if colour else 1),
+        data=np.ascontiguousarray(image, dtype=np.uint8).reshape(-1),
+    )
+
+
+def _compressed_msg(ts: Any, header: Any, image: np.ndarray, fmt: str) -> Any:
+    import cv2
+
+    ok, buf = cv2.imencode(".png" if fmt == "png" else ".jpg", image)
+    if not ok:
+        raise StageError(f"cannot encode {fmt}")
+    kind = "bgr8" if image.ndim == 3 else "mono8"
+    return ts.types[COMPRESSED](
+        header=header, format=f"{kind}; {fmt} compressed {kind}", data=buf.reshape(-1)
+    )
+
+
+def _info_msg(ts: Any, storage: BagStorage, header: Any, frame: Frame) -> Any:
+    K = np.eye(3) if frame.K is None else np.asarray(frame.K, dtype=float)
+    P = np.column_stack([K, np.zeros(3)])
+    h, w = frame.image.shape[:2]
+    roi = ts.types["sensor_msgs/msg/RegionOfInterest"](
+        x_offset=frame.roi_offset[0],
+        y_offset=frame.roi_offset[1],
+        height=h,
+        width=w,
+        do_rectify=False,
+    )
+    names = ("D", "K", "R", "P") if storage == "ros1" else ("d", "k", "r", "p")
+    arrays = dict(
+        zip(names, (np.zeros(5), K.reshape(-1), np.eye(3).reshape(-1), P.reshape(-1)), strict=True)
+    )
+    return ts.types[CAMERA_INFO](
+        header=header,
+        height=frame.sensor_size[1],
+        width=frame.sensor_size[0],
+        distortion_model="plumb_bob",
+        binning_x=0,
+        binning_y=0,
+        roi=roi,
+        **arrays,
+    )
+
+
+def write_image_bag(
+    path: Path,
+    frames: Sequence[Frame],
+    storage: BagStorage,
+    *,
+    image_topic: str = IMAGE_TOPIC,
+    compressed_topic: str | None = COMPRESSED_TOPIC,
+    compressed_format: str = "png",
+    camera_info_topic: str | None = CAMERA_INFO_TOPIC,
+) -> None:
+    """Record frames as Image (+ CompressedImage, + CameraInfo) messages, atomically.
+
+    Raises:
+        StageError: the bag cannot be written.
+    """
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    ts = _typestore(storage)
+    try:
+        with atomic_path(path) as tmp:
+            writer: Any
+            if storage == "ros1":
+                writer = Writer1(tmp)
+            else:
+                plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+                writer = Writer2(tmp, version=9, storage_plugin=plugin)
+            serialize = ts.serialize_ros1 if storage == "ros1" else ts.serialize_cdr
+            with writer:
+                image_conn = writer.add_connection(image_topic, IMAGE, typestore=ts)
+                comp_conn = (
+                    writer.add_connection(compressed_topic, COMPRESSED, typestore=ts)
+                    if compressed_topic
+                    else None
+                )
+                info_conn = (
+                    writer.add_connection(camera_info_topic, CAMERA_INFO, typestore=ts)
+                    if camera_info_topic
+                    else None
+                )
+                for seq, frame in enumerate(frames):
+                    header = _header(ts, storage, frame.stamp_ns, frame.frame_id, seq)
+                    if info_conn is not None:
+                        info = _info_msg(ts, storage, header, frame)
+                        writer.write(info_conn, frame.stamp_ns, serialize(info, CAMERA_INFO))
+                    writer.write(
+                        image_conn,
+                        frame.stamp_ns,
+                        serialize(_image_msg(ts, header, frame.image), IMAGE),
+                    )
+                    if comp_conn is not None:
+                        msg = _compressed_msg(ts, header, frame.image, compressed_format)
+                        writer.write(comp_conn, frame.stamp_ns, serialize(msg, COMPRESSED))
+    except OSError as err:
+        raise StageError(f"cannot write bag: {err.strerror or err}", path) from None
+
+
+# ----------------------------------------------------------------------------------------
+# Reading
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split()) or type(err).__name__
+    return text if len(text) <= 200 else text[:197] + "..."
+
+
+def _stamp_ns(msg: Any) -> int:
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def decode_image(msg: Any, msgtype: str, where: str) -> tuple[np.ndarray, bytes | None, str]:
+    """The BGR/grey uint8 image of an Image or CompressedImage message.
+
+    Returns:
+        (image, original compressed bytes or None, encoding).
+
+    Raises:
+        InputError: an unsupported encoding or format, or data that does not decode.
+    """
+    import cv2
+
+    if msgtype == IMAGE:
+        encoding = str(msg.encoding)
+        if encoding not in ENCODINGS:
+            raise InputError(
+                f"{where}: image encoding {encoding!r} not supported ({', '.join(ENCODINGS)})"
+            )
+        h, w, step = int(msg.height), int(msg.width), int(msg.step)
+        ch = CHANNELS[encoding]
+        data = np.asarray(msg.data, dtype=np.uint8)
+        if h == 0 or w == 0 or step < w * ch or data.size < h * step:
+            raise InputError(
+                f"{where}: image data ({data.size} bytes) does not match {w}x{h} {encoding}, "
+                f"step {step}"
+            )
+        rows = data[: h * step].reshape(h, step)[:, : w * ch]
+        image: np.ndarray = rows.reshape(h, w, ch) if ch == 3 else rows.reshape(h, w)
+        if encoding == "rgb8":
+            image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        return np.ascontiguousarray(image), None, encoding
+    fmt = str(msg.format).lower()
+    kind = "png" if "png" in fmt else "jpeg" if ("jpeg" in fmt or "jpg" in fmt) else None
+    if kind is None:
+        raise InputError(f"{where}: compressed format {msg.format!r} not supported (png, jpeg)")
+    raw = bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
+    decoded = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if decoded is None or decoded.dtype != np.uint8:
+        raise InputError(f"{where}: {kind} data does not decode to an 8-bit image")
+    return np.asarray(decoded), raw, kind
+
+
+def camera_info_record(msg: Any) -> CameraInfoRecord:
+    """The fields vplan keeps of a CameraInfo message (ROS1 ``K`` or ROS2 ``k``)."""
+    k = getattr(msg, "k", None)
+    k = getattr(msg, "K", None) if k is None else k
+    d = getattr(msg, "d", None)
+    d = getattr(msg, "D", None) if d is None else d
+    K = None
+    if k is not None:
+        arr = np.asarray(k, dtype=float).reshape(3, 3)
+        K = arr if np.all(np.isfinite(arr)) and arr[2, 2] != 0 else None
+    return CameraInfoRecord(
+        width=int(msg.width),
+        height=int(msg.height),
+        roi_offset=(int(msg.roi.x_offset), int(msg.roi.y_offset)),
+        K=K,
+        distortion_model=str(msg.distortion_model),
+        D=tuple(float(x) for x in (d if d is not None else ())),
+        frame_id=str(msg.header.frame_id),
+    )
+
+
+def _topic_list(connections: Sequence[Any]) -> str:
+    seen: dict[str, str] = {}
+    for conn in connections:
+        seen.setdefault(conn.topic, conn.msgtype)
+    return ", ".join(f"{t} ({m})" for t, m in sorted(seen.items())) or "none"
+
+
+def read_bag_frames(
+    path: Path,
+    topic: str,
+    specs: Mapping[str, FrameSpec],
+    camera_info_topic: str | None = None,
+    progress: Progress | None = None,
+) -> BagRead:
+    """Pick frames from a bag by message index or time; one pass over the image topic.
+
+    Args:
+        path: a ROS1 ``*.bag``, a ROS2 bag directory, or a bare ``*.mcap``/``*.db3``.
+        topic: the image topic (Image or CompressedImage).
+        specs: which message for each role.
+        camera_info_topic: a CameraInfo topic; the message nearest in time to each frame
+            gives its ROI offsets.
+        progress: called as messages are read.
+
+    Raises:
+        InputError: a missing or unreadable bag, a missing topic (the message lists the
+            topics there are), a wrong message type, an index out of range, bad image data.
+    """
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    if not path.exists():
+        raise InputError("no such file or directory", path)
+    storage: BagStorage = (
+        "ros1" if path.suffix == ".bag" else "sqlite3" if _is_sqlite(path) else "mcap"
+    )
+    try:
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except (InputError, KeyboardInterrupt):
+        raise
+    except Exception as err:  # rosbags raises many kinds on a corrupt bag
+        raise InputError(f"cannot read bag: {_one_line(err)}", path) from None
+    try:
+        return _read(reader, path, storage, topic, specs, camera_info_topic, progress)
+    except InputError:
+        raise
+    except Exception as err:
+        raise InputError(f"cannot read bag: {_one_line(err)}", path) from None
+    finally:
+        with suppress(Exception):  # closing a half-read corrupt bag must not mask the error
+            reader.close()
+
+
+def _is_sqlite(path: Path) -> bool:
+    if path.suffix == ".db3":
+        return True
+    return path.is_dir() and any(path.glob("*.db3"))
+
+
+def _read(
+    reader: Any,
+    path: Path,
+    storage: BagStorage,
+    topic: str,
+    specs: Mapping[str, FrameSpec],
+    camera_info_topic: str | None,
+    progress: Progress | None,
+) -> BagRead:
+    conns = [c for c in reader.connections if c.topic == topic]
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    if not conns:
+        raise InputError(
+            f"no topic {topic!r} in {path.name}; it has: {_topic_list(reader.connections)}",
+            "--topic",
+        )
+    msgtype = conns[0].msgtype
+    if msgtype not in (IMAGE, COMPRESSED):
+        raise InputError(f"{topic!r} holds {msgtype}, not {IMAGE} or {COMPRESSED}", "--topic")
+    info_conns = []
+    if camera_info_topic is not None:
+        info_conns = [c for c in reader.connections if c.topic == camera_info_topic]
+        if not info_conns:
+            have = _topic_list(reader.connections)
+            msg = f"no topic {camera_info_topic!r} in {path.name}; it has: {have}"
+            raise InputError(msg, "--camera-info")
+        if info_conns[0].msgtype != CAMERA_INFO:
+            raise InputError(
+                f"{camera_info_topic!r} holds {info_conns[0].msgtype}, not {CAMERA_INFO}",
+                "--camera-info",
+            )
+    count = sum(int(c.msgcount) for c in conns)
+    for role, spec in specs.items():
+        if spec.index is not None and spec.index >= count:
+            msg = (
+                f"{role}={spec.text}: index out of range, {topic!r} has {count} messages "
+                f"(0..{count - 1})"
+            )
+            raise InputError(msg, "--frame")
+    start_ns = int(reader.start_time)
+    end_ns = int(reader.end_time)
+    for role, spec in specs.items():
+        if spec.seconds is not None and start_ns + spec.seconds * 1e9 > end_ns + 1e9:
+            msg = (
+                f"{role}={spec.text}: after the end of the bag ({(end_ns - start_ns) / 1e9:.3f} s)"
+            )
+            raise InputError(msg, "--frame")
+
+    picked: dict[str, tuple[int, int, bytes]] = {}
+    best_dt: dict[str, float] = {}
+    total = count + sum(int(c.msgcount) for c in info_conns)
+    done = 0
+    for index, (_, time_ns, raw) in enumerate(reader.messages(connections=conns)):
+        for role, spec in specs.items():
+            if spec.index is not None:
+                if spec.index == index:
+                    picked[role] = (index, int(time_ns), bytes(raw))
+            else:
+                assert spec.seconds is not None
+                dt = abs(time_ns - start_ns - spec.seconds * 1e9)
+                if dt < best_dt.get(role, np.inf):
+                    best_dt[role] = dt
+                    picked[role] = (index, int(time_ns), bytes(raw))
+        done += 1
+        if progress is not None:
+            progress(done, total)
+    infos: list[tuple[int, bytes]] = []
+    if info_conns:
+        for _, time_ns, raw in reader.messages(connections=info_conns):
+            infos.append((int(time_ns), bytes(raw)))
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    frames: dict[str, BagImage] = {}
+    for role, (index, time_ns, raw) in picked.items():
+        where = f"{topic} message {index}"
+        try:
+            msg = reader.deserialize(raw, msgtype)
+        except Exception as err:
+            raise InputError(f"{where}: cannot deserialize: {_one_line(err)}", path) from None
+        image, encoded, encoding = decode_image(msg, msgtype, where)
+        camera = None
+        if infos:
+            _, info_raw = min(infos, key=lambda item: abs(item[0] - time_ns))
+            try:
+                camera = camera_info_record(reader.deserialize(info_raw, CAMERA_INFO))
+            except Exception as err:
+                raise InputError(
+                    f"{camera_info_topic}: cannot deserialize: {_one_line(err)}", path
+                ) from None
+        frames[role] = BagImage(
+            image=image,
+            encoded=encoded,
+            encoding=encoding,
+            index=index,
+            time_ns=time_ns,
+            bag_time_s=(time_ns - start_ns) / 1e9,
+            stamp_ns=_stamp_ns(msg),
+            camera=camera,
+        )
+    return BagRead(
+        frames=frames, storage=storage, message_type=msgtype, message_count=count, topics=topics
+    )
