@@ -1,8 +1,8 @@
 """Read the bag log of a ``vplan servo`` run into arrays, one :class:`Series` per topic.
 
 The log (CONTRACT.md, "Bag log of a servo run") is a ROS1 bag (``*.bag``), a ROS2 bag
-directory (mcap or sqlite3 storage) or a bare ROS2 ``*.mcap`` file, with these topics on
-one simulated clock:
+directory (mcap or sqlite3 storage) or a bare ROS2 storage file (``*.mcap``, ``*.db3``),
+with these topics on one simulated clock:
 
 ============================  ====================================================
 ``/vplan/joint_states``       ``sensor_msgs/msg/JointState`` (positions, rad)
@@ -179,13 +179,9 @@ def _open_bag(path: Path) -> Iterator[tuple[dict[str, str | None], MessageSource
     )
     if not path.exists():
         raise InputError("no such file or directory", path)
-    if path.is_file() and path.suffix == ".mcap":
-        with _open_mcap_file(path, failures) as opened:
-            yield opened
-        return
     if path.is_dir() and not (path / "metadata.yaml").is_file():
         raise InputError("not a ROS2 bag directory: it has no metadata.yaml", path)
-    if path.is_file() and path.suffix != ".bag":
+    if path.is_file() and path.suffix not in (".bag", ".mcap", ".db3"):
         msg = "not a bag: expected a ROS1 *.bag, a ROS2 bag directory or a *.mcap file"
         raise InputError(msg, path)
     store = Stores.ROS1_NOETIC if path.suffix == ".bag" and path.is_file() else Stores.ROS2_HUMBLE
@@ -207,37 +203,6 @@ def _open_bag(path: Path) -> Iterator[tuple[dict[str, str | None], MessageSource
 
     try:
         yield {name: info.msgtype for name, info in reader.topics.items()}, messages
-    finally:
-        reader.close()
-
-
-@contextmanager
-def _open_mcap_file(
-    path: Path, failures: tuple[type[BaseException], ...]
-) -> Iterator[tuple[dict[str, str | None], MessageSource]]:
-    """A bare ROS2 ``*.mcap`` file (no ``metadata.yaml``), read with rosbags' mcap storage."""
-    from rosbags.rosbag2.storage_mcap import McapReader
-    from rosbags.typesys import Stores, get_typestore
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    reader = McapReader(path)
-    try:
-        reader.open()
-    except failures as err:
-        raise InputError(f"cannot read bag: {_reason(err)}", path) from None
-
-    def messages(wanted: list[str]) -> Iterator[tuple[str, int, Any]]:
-        conns = [c for c in reader.connections if c.topic in wanted]
-        if not conns:
-            return
-        try:
-            for conn, stamp, raw in reader.messages(connections=conns):
-                yield conn.topic, stamp, store.deserialize_cdr(raw, conn.msgtype)
-        except failures as err:
-            raise InputError(f"cannot read bag: {_reason(err)}", path) from None
-
-    try:
-        yield {c.topic: c.msgtype for c in reader.connections}, messages
     finally:
         reader.close()
 
