@@ -13,7 +13,7 @@ import typer
 
 from vplan_cli.cli import capture_cmd, stages
 from vplan_cli.cli.figures_cmd import figures
-from vplan_cli.cli import servo_cmd
+from vplan_cli.cli.servo_cmd import servo
 
 app = typer.Typer(
     name="vplan",
@@ -29,7 +29,7 @@ app.command("extract")(capture_cmd.extract)
 app.command("reconstruct")(stages.reconstruct)
 app.command("plan")(stages.plan)
 app.command("figures")(figures)
-app.command("servo")(servo_cmd.servo)
+app.command("servo")(servo)
 
 
 @app.callback()
