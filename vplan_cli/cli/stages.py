@@ -8,6 +8,7 @@ from typing import Annotated
 
 import typer
 
+from vplan_cli.cli.capture_cmd import BagStorageChoice, render_learning
 from vplan_cli.errors import UsageError, about
 
 
@@ -24,8 +25,19 @@ def simulate(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     noise: Annotated[float, typer.Option("--noise", help="Gaussian pixel noise sigma, px.")] = 0.0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise.")] = 0,
+    bag: Annotated[
+        Path | None,
+        typer.Option("--bag", help="Also record the rendered frames as a bag: *.bag ROS1, else a ROS2 directory."),
+    ] = None,
+    bag_storage: Annotated[
+        BagStorageChoice | None, typer.Option("--bag-storage", help="ROS2 storage of --bag (default mcap).")
+    ] = None,
 ) -> None:
-    """Simulate the learning images of a scene: DIR/features.json (exact projections + noise)."""
+    """Simulate the learning images of a scene: DIR/features.json (exact projections + noise).
+
+    A scene with markers is also rendered: DIR/<role>.png and DIR/capture.json (imaging noise
+    and blur from the scene; --noise applies to features.json only), and with --bag a bag.
+    """
     import numpy as np
 
     from vplan_cli.core.simulation import learning_poses, simulate_images
@@ -40,11 +52,14 @@ def simulate(
         K = np.asarray(scn.camera.K, dtype=float)
         poses = learning_poses(scn.initial_pose.matrix(), scn.desired_pose.matrix(), learning_motions(scn))
         uv = simulate_images(K, scn.camera.pose.matrix(), poses, scn.model_points(), noise, np.random.default_rng(seed))
+    rendered = render_learning(scene, scn, poses, out, seed, bag, None if bag_storage is None else bag_storage.value)
     ids = scn.feature_ids()
     images = Images(**{role: ImageFeatures.from_arrays(ids, pts) for role, pts in uv.items()})
     target = out / "features.json"
     write_model(target, Features(images=images))
     typer.echo(f"wrote {target}: {len(ids)} features in {len(uv)} images ({', '.join(uv)})")
+    for line in rendered:
+        typer.echo(line)
 
 
 def reconstruct(
