@@ -30,34 +30,80 @@ def best_of(fn: object, number: int = 200, repeat: int = 7) -> float:
 
 def main() -> None:
     scene = read_model(SCENE, Scene)
-    poses = learning_poses(scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene))
-    uv = simulate_images(np.asarray(scene.camera.K), scene.camera.pose.matrix(), poses, scene.model_points())
-    images = {r: {int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), pts, strict=True)} for r, pts in uv.items()}
+    poses = learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
+    uv = simulate_images(
+        np.asarray(scene.camera.K), scene.camera.pose.matrix(), poses, scene.model_points()
+    )
+    images = {
+        r: {
+            int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), pts, strict=True)
+        }
+        for r, pts in uv.items()
+    }
     sigmas = sigmas_for(80)
 
     print("in-process, paper scene, 8 features, 80 intermediate points (82 steps)")
     print(f"{'centre':<10}{'reconstruct':>14}{'plan':>12}{'total':>12}")
     for center in ("centroid", "origin", "paper"):
         rec = reconstruct(images, center)  # type: ignore[arg-type]
-        args = (rec.G01, rec.g0, rec.g01, rec.initial_points, rec.initial_depths, sigmas, rec.normalisation, rec.desired_points)
+        args = (
+            rec.G01,
+            rec.g0,
+            rec.g01,
+            rec.initial_points,
+            rec.initial_depths,
+            sigmas,
+            rec.normalisation,
+            rec.desired_points,
+        )
         t_rec = best_of(lambda c=center: reconstruct(images, c))  # type: ignore[misc]
         t_plan = best_of(lambda a=args: plan_image_trajectory(*a))  # type: ignore[misc]
-        print(f"{center:<10}{t_rec * 1e3:>11.3f} ms{t_plan * 1e3:>9.3f} ms{(t_rec + t_plan) * 1e3:>9.3f} ms")
+        print(
+            f"{center:<10}{t_rec * 1e3:>11.3f} ms{t_plan * 1e3:>9.3f} ms{(t_rec + t_plan) * 1e3:>9.3f} ms"
+        )
 
     vplan = [sys.executable, "-m", "vplan_cli"]
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
         commands = {
             "simulate": [*vplan, "simulate", str(SCENE), "--out", str(d)],
-            "reconstruct": [*vplan, "reconstruct", str(d / "features.json"), "--out", str(d / "params.json")],
-            "plan": [*vplan, "plan", str(d / "params.json"), "--points", "80", "--out", str(d / "t.csv")],
+            "reconstruct": [
+                *vplan,
+                "reconstruct",
+                str(d / "features.json"),
+                "--out",
+                str(d / "params.json"),
+            ],
+            "plan": [
+                *vplan,
+                "plan",
+                str(d / "params.json"),
+                "--points",
+                "80",
+                "--out",
+                str(d / "t.csv"),
+            ],
         }
         print("\nwall time of each command (best of 5, includes interpreter start-up)")
         for name, cmd in commands.items():
             subprocess.run(cmd, check=True, capture_output=True)
-            t = min(timeit.repeat(lambda c=cmd: subprocess.run(c, check=True, capture_output=True), number=1, repeat=5))  # type: ignore[misc]
+            t = min(
+                timeit.repeat(
+                    lambda c=cmd: subprocess.run(c, check=True, capture_output=True),
+                    number=1,
+                    repeat=5,
+                )
+            )  # type: ignore[misc]
             print(f"{name:<12}{t * 1e3:>8.0f} ms")
-        t = min(timeit.repeat(lambda: subprocess.run([sys.executable, "-c", "pass"], check=True), number=1, repeat=5))
+        t = min(
+            timeit.repeat(
+                lambda: subprocess.run([sys.executable, "-c", "pass"], check=True),
+                number=1,
+                repeat=5,
+            )
+        )
         print(f"{'(python -c pass)':<12}{t * 1e3:>8.0f} ms")
 
 

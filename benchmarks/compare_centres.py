@@ -15,12 +15,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.scenes import fit_pose  # noqa: E402
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for  # noqa: E402
-from vplan_cli.core.reconstruction import CENTERS, reconstruct  # noqa: E402
-from vplan_cli.core.simulation import learning_poses, simulate_images  # noqa: E402
-from vplan_cli.io.files import read_model  # noqa: E402
-from vplan_cli.io.scene import Scene, learning_motions  # noqa: E402
+from tests.scenes import fit_pose
+from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.reconstruction import CENTERS, reconstruct
+from vplan_cli.core.simulation import learning_poses, simulate_images
+from vplan_cli.io.files import read_model
+from vplan_cli.io.scene import Scene, learning_motions
 
 SCENE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
 
@@ -28,17 +28,35 @@ SCENE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
 def main() -> None:
     scene = read_model(SCENE, Scene)
     K, bTc = np.asarray(scene.camera.K), scene.camera.pose.matrix()
-    poses = learning_poses(scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene))
+    poses = learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
     uv = simulate_images(K, bTc, poses, scene.model_points())
-    images = {r: {int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), p, strict=True)} for r, p in uv.items()}
+    images = {
+        r: {int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), p, strict=True)}
+        for r, p in uv.items()
+    }
     model = scene.model_points()
     sigmas = sigmas_for(60)
-    print(f"paper scene, 60 points; straight-line distance of the end-effector origin "
-          f"{np.linalg.norm(poses['desired'][:3, 3] - poses['initial'][:3, 3]):.3f} m")
-    print(f"{'centre':<10}{'EE path m':>10}{'max detour m':>14}{'image u range px':>20}{'image v range px':>20}")
+    print(
+        f"paper scene, 60 points; straight-line distance of the end-effector origin "
+        f"{np.linalg.norm(poses['desired'][:3, 3] - poses['initial'][:3, 3]):.3f} m"
+    )
+    print(
+        f"{'centre':<10}{'EE path m':>10}{'max detour m':>14}{'image u range px':>20}{'image v range px':>20}"
+    )
     for center in CENTERS:
         rec = reconstruct(images, center)
-        planned = plan_image_trajectory(rec.G01, rec.g0, rec.g01, rec.initial_points, rec.initial_depths, sigmas, rec.normalisation, rec.desired_points)
+        planned = plan_image_trajectory(
+            rec.G01,
+            rec.g0,
+            rec.g01,
+            rec.initial_points,
+            rec.initial_depths,
+            sigmas,
+            rec.normalisation,
+            rec.desired_points,
+        )
         origins = np.array([(bTc @ fit_pose(K, model, p[:, :2]).cTe)[:3, 3] for p in planned])
         a, b = origins[0], origins[-1]
         d = (b - a) / np.linalg.norm(b - a)
@@ -46,7 +64,9 @@ def main() -> None:
         detour = np.linalg.norm(rel - np.outer(rel @ d, d), axis=1).max()
         length = np.linalg.norm(np.diff(origins, axis=0), axis=1).sum()
         u, v = planned[..., 0], planned[..., 1]
-        print(f"{center:<10}{length:>10.3f}{detour:>14.3f}{f'[{u.min():.0f}, {u.max():.0f}]':>20}{f'[{v.min():.0f}, {v.max():.0f}]':>20}")
+        print(
+            f"{center:<10}{length:>10.3f}{detour:>14.3f}{f'[{u.min():.0f}, {u.max():.0f}]':>20}{f'[{v.min():.0f}, {v.max():.0f}]':>20}"
+        )
 
 
 if __name__ == "__main__":

@@ -32,9 +32,17 @@ class TrueScene:
     def ids(self) -> np.ndarray:
         return np.arange(10, 10 + len(self.model))
 
-    def image_dicts(self, roles: tuple[str, ...] | None = None) -> dict[str, dict[int, tuple[float, float]]]:
+    def image_dicts(
+        self, roles: tuple[str, ...] | None = None
+    ) -> dict[str, dict[int, tuple[float, float]]]:
         roles = roles or tuple(self.images)
-        return {r: {int(i): (float(u), float(v)) for i, (u, v) in zip(self.ids, self.images[r], strict=True)} for r in roles}
+        return {
+            r: {
+                int(i): (float(u), float(v))
+                for i, (u, v) in zip(self.ids, self.images[r], strict=True)
+            }
+            for r in roles
+        }
 
     def camera_points(self, cTe: np.ndarray) -> np.ndarray:
         return self.model @ cTe[:3, :3].T + cTe[:3, 3]
@@ -51,13 +59,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 def rotvec_strategy(min_deg: float, max_deg: float) -> st.SearchStrategy[np.ndarray]:
     """A rotation vector with a uniform random axis and an angle in the range."""
-    axis = st.tuples(*[st.floats(-1, 1)] * 3).map(np.array).filter(lambda a: np.linalg.norm(a) > 0.2)
+    axis = (
+        st.tuples(*[st.floats(-1, 1)] * 3).map(np.array).filter(lambda a: np.linalg.norm(a) > 0.2)
+    )
     angle = st.floats(np.radians(min_deg), np.radians(max_deg))
     return st.builds(lambda a, t: _unit(a) * t, axis, angle)
 
 
 @st.composite
-def true_scenes(draw: st.DrawFn, with_rotation2: bool = True, max_desired_deg: float = 150.0) -> TrueScene:
+def true_scenes(
+    draw: st.DrawFn, with_rotation2: bool = True, max_desired_deg: float = 150.0
+) -> TrueScene:
     """Random intrinsics (with skew), camera pose, 6–12 non-coplanar points, motions."""
     f = draw(st.floats(400, 2000))
     K = np.array(
@@ -74,7 +86,9 @@ def true_scenes(draw: st.DrawFn, with_rotation2: bool = True, max_desired_deg: f
     spread = np.linalg.svd(model - model.mean(0), compute_uv=False)
     assume(spread[-1] > 0.1 * spread[0])
     R0 = Rotation.from_rotvec(draw(rotvec_strategy(0, 180))).as_matrix()
-    t0 = np.array([draw(st.floats(-0.3, 0.3)), draw(st.floats(-0.3, 0.3)), draw(st.floats(1.0, 3.0))])
+    t0 = np.array(
+        [draw(st.floats(-0.3, 0.3)), draw(st.floats(-0.3, 0.3)), draw(st.floats(1.0, 3.0))]
+    )
     cT0 = transform(R0, t0)
     r1 = draw(rotvec_strategy(0, max_desired_deg))
     t1 = _unit(rng.normal(size=3)) * draw(st.floats(0.0, 0.4))
@@ -126,7 +140,12 @@ def fit_pose(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> PoseFit:
         return (w[:, :2] / w[:, 2:] - uv).ravel()
 
     sol = least_squares(
-        residual, np.r_[Rotation.from_matrix(R).as_rotvec(), t], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15
+        residual,
+        np.r_[Rotation.from_matrix(R).as_rotvec(), t],
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
     )
     res = sol.fun.reshape(-1, 2)
     return PoseFit(
@@ -140,7 +159,9 @@ def rotation_angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.linalg.norm(Rotation.from_matrix(Ra.T @ Rb).as_rotvec()))
 
 
-CUBE = 0.1 * np.array([[1, 0, 0], [1, 1, 0], [1, 1, 1], [0, 1, 1], [0, 1, 0], [0, 0, 0], [0, 0, 1], [1, 0, 1]], float)
+CUBE = 0.1 * np.array(
+    [[1, 0, 0], [1, 1, 0], [1, 1, 1], [0, 1, 1], [0, 1, 0], [0, 0, 0], [0, 0, 1], [1, 0, 1]], float
+)
 
 
 def fixed_scene(
@@ -153,8 +174,12 @@ def fixed_scene(
 ) -> TrueScene:
     """A realistic deterministic scene: a 1280x1024 camera 1.5 m from a 10 cm cube."""
     K = np.array([[1000.0, 20.0, 640.0], [0.0, 1010.0, 512.0], [0.0, 0.0, 1.0]])
-    cT0 = transform(Rotation.from_rotvec([0.4, -0.3, 0.2]).as_matrix(), np.array([-0.05, 0.02, 1.5]))
-    cT1 = cT0 @ transform(Rotation.from_rotvec(desired_rotvec).as_matrix(), np.asarray(desired_translation))
+    cT0 = transform(
+        Rotation.from_rotvec([0.4, -0.3, 0.2]).as_matrix(), np.array([-0.05, 0.02, 1.5])
+    )
+    cT1 = cT0 @ transform(
+        Rotation.from_rotvec(desired_rotvec).as_matrix(), np.asarray(desired_translation)
+    )
     motions = LearningMotions(
         translation=np.asarray(translation, float),
         rotation=np.asarray(rotation, float),

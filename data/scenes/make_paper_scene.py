@@ -36,7 +36,16 @@ bT1[:3, :3] = orthonormalise(bT1_printed[:3, :3])
 bRc = Rotation.from_euler("ZYX", [2 * math.pi / 5, 2 * math.pi / 3, 2 * math.pi / 3]).as_matrix()
 btc = [-0.2056, 1.1440, -2.3236]
 chi = 0.08
-cube = [[chi, 0, 0], [chi, chi, 0], [chi, chi, chi], [0, chi, chi], [0, chi, 0], [0, 0, 0], [0, 0, chi], [chi, 0, chi]]
+cube = [
+    [chi, 0, 0],
+    [chi, chi, 0],
+    [chi, chi, chi],
+    [0, chi, chi],
+    [0, chi, 0],
+    [0, 0, 0],
+    [0, 0, chi],
+    [chi, 0, chi],
+]
 
 
 def pose(T: np.ndarray) -> dict[str, list[float] | list[list[float]]]:
@@ -52,7 +61,10 @@ scene = {
         "(ids 1..8). The features project to negative pixel coordinates and span ~35 px: an "
         "analytic scene, not renderable."
     ),
-    "camera": {"K": [[800, 100, 200], [0, 800, 200], [0, 0, 1]], "pose": {"translation": btc, "rotation": bRc.tolist()}},
+    "camera": {
+        "K": [[800, 100, 200], [0, 800, 200], [0, 0, 1]],
+        "pose": {"translation": btc, "rotation": bRc.tolist()},
+    },
     "features": [{"id": i + 1, "position": p} for i, p in enumerate(cube)],
     "initial_pose": pose(bT0),
     "desired_pose": pose(bT1),

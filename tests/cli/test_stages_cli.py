@@ -60,7 +60,9 @@ def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan) -> None
 
 
 @pytest.mark.parametrize("center", ["centroid", "paper", "origin"])
-def test_every_centre_and_the_direct_plan(tmp_path: Path, features: Path, vplan, center: str) -> None:  # type: ignore[no-untyped-def]
+def test_every_centre_and_the_direct_plan(
+    tmp_path: Path, features: Path, vplan, center: str
+) -> None:  # type: ignore[no-untyped-def]
     params = tmp_path / "params.json"
     assert vplan("reconstruct", features, "--out", params, "--center", center).code == 0
     traj = tmp_path / "direct.csv"
@@ -105,14 +107,34 @@ def _same_as_initial(role: str):  # type: ignore[no-untyped-def]
 
 BAD_FEATURES = {
     "not json": (lambda d: "{not json", "not valid JSON"),
-    "NaN": (lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["u"]), "NaN", 1), "non-finite"),
-    "Infinity": (lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["v"]), "-Infinity", 1), "non-finite"),
-    "string u": (lambda d: d["images"]["initial"]["points"][0].update(u="12px"), "images.initial.points.0.u"),
-    "missing v": (lambda d: d["images"]["translated"]["points"][1].pop("v"), "images.translated.points.1.v"),
+    "NaN": (
+        lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["u"]), "NaN", 1),
+        "non-finite",
+    ),
+    "Infinity": (
+        lambda d: json.dumps(d).replace(
+            str(d["images"]["desired"]["points"][2]["v"]), "-Infinity", 1
+        ),
+        "non-finite",
+    ),
+    "string u": (
+        lambda d: d["images"]["initial"]["points"][0].update(u="12px"),
+        "images.initial.points.0.u",
+    ),
+    "missing v": (
+        lambda d: d["images"]["translated"]["points"][1].pop("v"),
+        "images.translated.points.1.v",
+    ),
     "missing image": (lambda d: d["images"].pop("desired"), "images.desired"),
-    "negative id": (lambda d: d["images"]["initial"]["points"][0].update(id=-1), "images.initial.points.0.id"),
+    "negative id": (
+        lambda d: d["images"]["initial"]["points"][0].update(id=-1),
+        "images.initial.points.0.id",
+    ),
     "duplicate id": (lambda d: d["images"]["initial"]["points"][1].update(id=1), "duplicate id 1"),
-    "mismatched ids": (lambda d: d["images"]["desired"]["points"][3].update(id=42), "images.desired: ids [4] missing"),
+    "mismatched ids": (
+        lambda d: d["images"]["desired"]["points"][3].update(id=42),
+        "images.desired: ids [4] missing",
+    ),
     "five points": (_drop_ids(5), "need at least 6"),
     "no translation": (_same_as_initial("translated"), "translated:"),
     "no rotation": (_same_as_initial("rotated"), "rotated:"),
@@ -143,10 +165,23 @@ def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan) -> None:  # type:
 
 def test_missing_and_unreadable_inputs(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "p.json"
-    _assert_clean_failure(vplan("reconstruct", tmp_path / "nope.json", "--out", out), 1, str(tmp_path / "nope.json"), out, "no such file")
-    _assert_clean_failure(vplan("reconstruct", tmp_path, "--out", out), 1, str(tmp_path), out, "directory")
+    _assert_clean_failure(
+        vplan("reconstruct", tmp_path / "nope.json", "--out", out),
+        1,
+        str(tmp_path / "nope.json"),
+        out,
+        "no such file",
+    )
+    _assert_clean_failure(
+        vplan("reconstruct", tmp_path, "--out", out), 1, str(tmp_path), out, "directory"
+    )
     traj = tmp_path / "t.csv"
-    _assert_clean_failure(vplan("plan", tmp_path / "nope.json", "--points", 3, "--out", traj), 1, str(tmp_path / "nope.json"), traj)
+    _assert_clean_failure(
+        vplan("plan", tmp_path / "nope.json", "--points", 3, "--out", traj),
+        1,
+        str(tmp_path / "nope.json"),
+        traj,
+    )
 
 
 def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
@@ -157,11 +192,15 @@ def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(data))
     traj = tmp_path / "t.csv"
-    _assert_clean_failure(vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "G01.1")
+    _assert_clean_failure(
+        vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "G01.1"
+    )
     data = json.loads(params.read_text())
     data["initial_depths"] = data["initial_depths"][:-1]
     bad.write_text(json.dumps(data))
-    _assert_clean_failure(vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "initial_depths")
+    _assert_clean_failure(
+        vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "initial_depths"
+    )
 
 
 @pytest.mark.parametrize(
@@ -174,7 +213,9 @@ def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:
         (["plan", "{params}", "--points", "3"], "--out"),
     ],
 )
-def test_bad_usage_exits_2(tmp_path: Path, features: Path, vplan, args: list[str], option: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_usage_exits_2(
+    tmp_path: Path, features: Path, vplan, args: list[str], option: str
+) -> None:  # type: ignore[no-untyped-def]
     params = tmp_path / "params.json"
     vplan("reconstruct", features, "--out", params)
     out = tmp_path / "out.csv"

@@ -12,7 +12,9 @@ from vplan_cli.errors import DegenerateGeometryError, InputError
 FLAT = np.array([[x, y, 0.05] for x in (0, 0.05, 0.1) for y in (0, 0.05, 0.1)][:8])
 
 
-def _noisy(scene: TrueScene, sigma: float, seed: int = 1) -> dict[str, dict[int, tuple[float, float]]]:
+def _noisy(
+    scene: TrueScene, sigma: float, seed: int = 1
+) -> dict[str, dict[int, tuple[float, float]]]:
     rng = np.random.default_rng(seed)
     return {
         role: {i: (u + rng.normal(0, sigma), v + rng.normal(0, sigma)) for i, (u, v) in pts.items()}
@@ -32,14 +34,20 @@ EXACT_CASES = [
 
 
 @pytest.mark.parametrize(("scene_kwargs", "center", "match"), EXACT_CASES)
-def test_degenerate_learning_images_are_refused(scene_kwargs: dict, center: str, match: str) -> None:
+def test_degenerate_learning_images_are_refused(
+    scene_kwargs: dict, center: str, match: str
+) -> None:
     with pytest.raises(DegenerateGeometryError, match=match):
         reconstruct(fixed_scene(**scene_kwargs).image_dicts(), center)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("seed", range(10))
-@pytest.mark.parametrize(("scene_kwargs", "center", "match"), [EXACT_CASES[i] for i in (0, 2, 3, 4)])
-def test_degenerate_learning_images_are_refused_under_noise(scene_kwargs: dict, center: str, match: str, seed: int) -> None:
+@pytest.mark.parametrize(
+    ("scene_kwargs", "center", "match"), [EXACT_CASES[i] for i in (0, 2, 3, 4)]
+)
+def test_degenerate_learning_images_are_refused_under_noise(
+    scene_kwargs: dict, center: str, match: str, seed: int
+) -> None:
     """0.1 px noise must not hide a missing translation or rotation (residual-based checks).
 
     Coplanarity and parallel rotation axes are told reliably only on (nearly) noise-free
@@ -78,7 +86,9 @@ def test_ids_that_differ_between_images_name_the_image_and_ids() -> None:
     images = fixed_scene().image_dicts()
     del images["desired"][12]
     images["desired"][99] = (1.0, 2.0)
-    with pytest.raises(InputError, match=r"images.desired: ids \[12\] missing, ids \[99\] not in initial"):
+    with pytest.raises(
+        InputError, match=r"images.desired: ids \[12\] missing, ids \[99\] not in initial"
+    ):
         reconstruct(images, "centroid")
 
 

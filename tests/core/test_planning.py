@@ -47,7 +47,9 @@ def test_ill_conditioned_eigenvectors_fall_back_to_scipy(monkeypatch: pytest.Mon
 def test_half_turn_has_no_unique_geodesic() -> None:
     G = _similar_to_rotation(np.array([np.pi, 0.0, 0.0]), 2)
     with pytest.raises(DegenerateGeometryError, match="180 deg"):
-        planning.plan_image_trajectory(G, np.zeros(3), np.zeros(3), np.ones((6, 2)), np.ones(6), sigmas_for(3))
+        planning.plan_image_trajectory(
+            G, np.zeros(3), np.zeros(3), np.ones((6, 2)), np.ones(6), sigmas_for(3)
+        )
 
 
 def test_sigmas_of_the_contract() -> None:

@@ -11,7 +11,11 @@ from vplan_cli.core.geometry import rotation_angle
 from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
 
-SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
+)
 RIGID_TOL_PX = 1e-6
 
 
@@ -19,7 +23,14 @@ def _plan(scene: TrueScene, center: Center, points: int) -> tuple[np.ndarray, np
     rec = reconstruct(scene.image_dicts(), center)
     sigmas = sigmas_for(points)
     planned = plan_image_trajectory(
-        rec.G01, rec.g0, rec.g01, rec.initial_points, rec.initial_depths, sigmas, rec.normalisation, rec.desired_points
+        rec.G01,
+        rec.g0,
+        rec.g01,
+        rec.initial_points,
+        rec.initial_depths,
+        sigmas,
+        rec.normalisation,
+        rec.desired_points,
     )
     return sigmas, planned
 

@@ -11,7 +11,11 @@ from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_image_trajectory
 from vplan_cli.core.reconstruction import reconstruct
 
-SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=30,
+    deadline=None,
+    suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
+)
 
 
 def _truth(scene: TrueScene) -> dict[str, np.ndarray]:
@@ -46,7 +50,9 @@ def test_depths_up_to_scale_eq_18_21(scene: TrueScene) -> None:
 def test_projective_rotation_eq_11_and_its_angle(scene: TrueScene) -> None:
     rec = reconstruct(scene.image_dicts(), "origin")
     truth = _truth(scene)
-    np.testing.assert_allclose(rec.G01, truth["G01"], rtol=1e-7, atol=1e-7 * np.abs(truth["G01"]).max())
+    np.testing.assert_allclose(
+        rec.G01, truth["G01"], rtol=1e-7, atol=1e-7 * np.abs(truth["G01"]).max()
+    )
     theta = np.linalg.norm(rotation_matrix_log(scene.motion[:3, :3]))
     assert rec.rotation_angle_rad == pytest.approx(theta, abs=1e-7)
     eig = rec.G01_eigenvalues
@@ -72,8 +78,12 @@ def test_G0r_and_g0_on_the_axis_line_eq_22_23(scene: TrueScene) -> None:
     # g0 lies on the line K ct0 + κ K cR0 axis (metric scale), and is its κ = 0 point (min norm)
     offset = rec.g0 * scale - truth["g0"]
     axis = truth["axis_r"] / np.linalg.norm(truth["axis_r"])
-    np.testing.assert_allclose(offset - (offset @ axis) * axis, 0, atol=1e-7 * np.linalg.norm(truth["g0"]))
-    assert abs(rec.g0 @ axis) < 1e-7 * np.linalg.norm(rec.g0), "kappa = 0 is the point nearest the origin"
+    np.testing.assert_allclose(
+        offset - (offset @ axis) * axis, 0, atol=1e-7 * np.linalg.norm(truth["g0"])
+    )
+    assert abs(rec.g0 @ axis) < 1e-7 * np.linalg.norm(rec.g0), (
+        "kappa = 0 is the point nearest the origin"
+    )
 
 
 @SETTINGS
@@ -83,7 +93,9 @@ def test_origin_recovered_exactly_with_rotated2(scene: TrueScene) -> None:
     truth = _truth(scene)
     scale = truth["z0"].mean()
     np.testing.assert_allclose(rec.g0 * scale, truth["g0"], rtol=1e-7)
-    np.testing.assert_allclose(rec.g01 * scale, truth["g01"], atol=1e-7 * np.linalg.norm(truth["g0"]))
+    np.testing.assert_allclose(
+        rec.g01 * scale, truth["g01"], atol=1e-7 * np.linalg.norm(truth["g0"])
+    )
 
 
 @SETTINGS
@@ -103,7 +115,15 @@ def test_model_reproduces_the_desired_image_without_blending(scene: TrueScene) -
     """Eq. (10) at σ = 1 must give the observed desired image by itself."""
     for center in ("paper", "centroid", "origin"):
         rec = reconstruct(scene.image_dicts(), center)
-        end = plan_image_trajectory(rec.G01, rec.g0, rec.g01, rec.initial_points, rec.initial_depths, np.ones(1), rec.normalisation)
+        end = plan_image_trajectory(
+            rec.G01,
+            rec.g0,
+            rec.g01,
+            rec.initial_points,
+            rec.initial_depths,
+            np.ones(1),
+            rec.normalisation,
+        )
         np.testing.assert_allclose(end[0, :, :2], scene.images["desired"], atol=1e-7, rtol=0)
         assert rec.fits["desired"].residual_max_px < 1e-7
         assert rec.fits["translated"].residual_max_px < 1e-7

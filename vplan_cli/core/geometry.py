@@ -59,7 +59,8 @@ def homogeneous(uv: np.ndarray) -> np.ndarray:
 
 def dehomogenise(w: np.ndarray) -> np.ndarray:
     """``u = w1/w3, v = w2/w3`` (eq. 29) for (..., 3) vectors."""
-    return w[..., :2] / w[..., 2:3]
+    out: np.ndarray = w[..., :2] / w[..., 2:3]
+    return out
 
 
 def project(K: np.ndarray, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

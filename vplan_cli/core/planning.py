@@ -91,4 +91,4 @@ def plan_image_trajectory(
     if desired_points is not None:
         out = out[:-1]
         out[..., :2] += sigmas[:, None, None] * (desired_points - dehomogenise(w[-1]))
-    return out
+    return np.asarray(out)

@@ -105,7 +105,9 @@ class ProjectiveReconstruction:
 # --------------------------------------------------------------------------- inputs
 
 
-def match_ids(images: dict[str, dict[int, tuple[float, float]]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def match_ids(
+    images: dict[str, dict[int, tuple[float, float]]],
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Align the images on their feature ids.
 
     Returns:
@@ -117,10 +119,13 @@ def match_ids(images: dict[str, dict[int, tuple[float, float]]]) -> tuple[np.nda
     reference_role = next(iter(images))
     reference = set(images[reference_role])
     for role, points in images.items():
-        ids = set(points)
-        if ids != reference:
-            missing, extra = sorted(reference - ids), sorted(ids - reference)
-            parts = [f"ids {missing} missing" if missing else "", f"ids {extra} not in {reference_role}" if extra else ""]
+        seen = set(points)
+        if seen != reference:
+            missing, extra = sorted(reference - seen), sorted(seen - reference)
+            parts = [
+                f"ids {missing} missing" if missing else "",
+                f"ids {extra} not in {reference_role}" if extra else "",
+            ]
             msg = (
                 f"images.{role}: {', '.join(p for p in parts if p)}; every image must show the "
                 "same features (drop the ids that are not seen everywhere)"
@@ -133,7 +138,9 @@ def match_ids(images: dict[str, dict[int, tuple[float, float]]]) -> tuple[np.nda
             "(eq. 23-24 have N + 12 unknowns in 3N equations)"
         )
         raise DegenerateGeometryError(msg)
-    aligned = {role: np.array([points[i] for i in ids], dtype=float) for role, points in images.items()}
+    aligned = {
+        role: np.array([points[i] for i in ids], dtype=float) for role, points in images.items()
+    }
     return ids, aligned
 
 
@@ -178,7 +185,9 @@ def _rotation_angle_from_eigenvalues(eig: np.ndarray) -> float:
 # --------------------------------------------------------------------------- §2.1
 
 
-def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def depths_from_translation(
+    p0: np.ndarray, pt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Depths ``Z0, Zt`` up to scale from a pure translation, eq. (18)–(21).
 
     Args:
@@ -218,7 +227,9 @@ def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray,
     return z0, zt, g_t, s
 
 
-def _check_motion_signal(role: str, p0_px: np.ndarray, p_px: np.ndarray, fit: LinearFit, motion: str) -> None:
+def _check_motion_signal(
+    role: str, p0_px: np.ndarray, p_px: np.ndarray, fit: LinearFit, motion: str
+) -> None:
     """Refuse a learning motion that pixel noise could explain.
 
     The features must move well beyond the residual of the model's fit (an estimate
@@ -228,9 +239,9 @@ def _check_motion_signal(role: str, p0_px: np.ndarray, p_px: np.ndarray, fit: Li
     noise = fit.residual_rms_px
     if moved < MIN_SIGNAL_TO_RESIDUAL * noise:
         msg = (
-            f"{role}: a pure {motion} explains the motion of the features ({moved:.3g} px RMS) only "
-            f"to {noise:.3g} px; make the learning {motion} larger (and pure) between the initial "
-            f"and {role} images"
+            f"{role}: a pure {motion} explains the motion of the features ({moved:.3g} px RMS) "
+            f"only to {noise:.3g} px; make the learning {motion} larger (and pure) between the "
+            f"initial and {role} images"
         )
         raise DegenerateGeometryError(msg)
 
@@ -255,7 +266,9 @@ def _check_parallax(p0_px: np.ndarray, pt_px: np.ndarray, fit: LinearFit) -> Non
 # --------------------------------------------------------------------------- §2.2, §2.3
 
 
-def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def projective_motion(
+    w0: np.ndarray, p: np.ndarray, role: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``G, b, z`` with ``z_i p_i = G w_i + b``, eq. (23) and (24), normalised to eigenvalue one.
 
     Args:
@@ -304,7 +317,9 @@ def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> tuple[np.ndar
     return G, b - G @ centre, z, s
 
 
-def virtual_image_point(G0r: np.ndarray, g_bar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def virtual_image_point(
+    G0r: np.ndarray, g_bar: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Solve ``(I - G0r) g0 = g_bar`` by SVD with κ = 0 (§2.2).
 
     ``I - G0r`` is singular along the rotation axis: the solutions form the line
@@ -319,7 +334,9 @@ def virtual_image_point(G0r: np.ndarray, g_bar: np.ndarray) -> tuple[np.ndarray,
     return g0, Vt[2], s
 
 
-def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarray, pr_px: np.ndarray) -> RotationEstimate:
+def rotation_estimate(
+    w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarray, pr_px: np.ndarray
+) -> RotationEstimate:
     """``G0r``, ``g_bar`` and the axis line of one pure learning rotation (eq. 22–23).
 
     The κ = 0 point is taken in scaled pixel space, as the paper does.
@@ -356,7 +373,9 @@ def rotation_estimate(w0: np.ndarray, pr: np.ndarray, role: str, T_inv: np.ndarr
     )
 
 
-def axes_intersection(first: RotationEstimate, second: RotationEstimate, w0: np.ndarray) -> tuple[np.ndarray, float]:
+def axes_intersection(
+    first: RotationEstimate, second: RotationEstimate, w0: np.ndarray
+) -> tuple[np.ndarray, float]:
     """Least-squares intersection of the two rotation axis lines (``--center origin``).
 
     Minimises the summed squared distance to both lines ``a_k + λ d_k``,
@@ -398,10 +417,16 @@ def axes_intersection(first: RotationEstimate, second: RotationEstimate, w0: np.
 def required_roles(center: Center) -> tuple[str, ...]:
     """The images a centre needs."""
     base = ("initial", "translated", "desired")
-    return {"centroid": base, "paper": (*base, "rotated"), "origin": (*base, "rotated", "rotated2")}[center]
+    return {
+        "centroid": base,
+        "paper": (*base, "rotated"),
+        "origin": (*base, "rotated", "rotated2"),
+    }[center]
 
 
-def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Center = DEFAULT_CENTER) -> ProjectiveReconstruction:
+def reconstruct(
+    images: dict[str, dict[int, tuple[float, float]]], center: Center = DEFAULT_CENTER
+) -> ProjectiveReconstruction:
     """Recover ``G01``, ``g0``, ``g01`` and the depths of eq. (10) from the learning images.
 
     Args:
@@ -416,7 +441,11 @@ def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Cente
     """
     for role in required_roles(center):
         if role not in images:
-            alt = " (or use --center centroid, which needs no rotation image)" if center != "centroid" else ""
+            alt = (
+                " (or use --center centroid, which needs no rotation image)"
+                if center != "centroid"
+                else ""
+            )
             raise InputError(f"images.{role}: missing; --center {center} needs it{alt}")
     used = {r: images[r] for r in required_roles(center)}
     ids, px = match_ids(used)
@@ -424,10 +453,12 @@ def reconstruct(images: dict[str, dict[int, tuple[float, float]]], center: Cente
     T_inv = np.linalg.inv(T)
     p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
 
-    z0, zt, g_t, s_t = depths_from_translation(p["initial"], p["translated"])
+    z0, _, g_t, s_t = depths_from_translation(p["initial"], p["translated"])
     w0 = z0[:, None] * p["initial"]
     fits = {"translated": LinearFit(s_t, _pixel_residuals(w0 + g_t, px["translated"], T_inv))}
-    _check_motion_signal("translated", px["initial"], px["translated"], fits["translated"], "translation")
+    _check_motion_signal(
+        "translated", px["initial"], px["translated"], fits["translated"], "translation"
+    )
     _check_parallax(px["initial"], px["translated"], fits["translated"])
 
     G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")

@@ -48,7 +48,13 @@ def write_trajectory(path: Path, traj: Trajectory) -> None:
             writer.writerow(COLUMNS if traj.depths is not None else REQUIRED_COLUMNS)
             for s in range(S):
                 for i in range(N):
-                    row = [s, repr(float(traj.sigmas[s])), int(traj.ids[i]), repr(float(traj.uv[s, i, 0])), repr(float(traj.uv[s, i, 1]))]
+                    row = [
+                        s,
+                        repr(float(traj.sigmas[s])),
+                        int(traj.ids[i]),
+                        repr(float(traj.uv[s, i, 0])),
+                        repr(float(traj.uv[s, i, 1])),
+                    ]
                     if traj.depths is not None:
                         row.append(repr(float(traj.depths[s, i])))
                     writer.writerow(row)
@@ -94,7 +100,14 @@ def read_trajectory(path: Path) -> Trajectory:
                 raise InputError(f"line {lineno}: {name}: not a finite number: {text!r}", path)
             values[name] = number
         records.append(
-            (int(values["step"]), values["sigma"], int(values["id"]), values["u"], values["v"], values.get("depth", math.nan))
+            (
+                int(values["step"]),
+                values["sigma"],
+                int(values["id"]),
+                values["u"],
+                values["v"],
+                values.get("depth", math.nan),
+            )
         )
     if not records:
         raise InputError("no rows after the header", path)
@@ -105,7 +118,9 @@ def read_trajectory(path: Path) -> Trajectory:
     ids = np.unique(arr[:, 2]).astype(int)
     S, N = len(steps), len(ids)
     if len(arr) != S * N:
-        raise InputError(f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)", path)
+        raise InputError(
+            f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)", path
+        )
     order = np.lexsort((arr[:, 2], arr[:, 0]))
     arr = arr[order].reshape(S, N, 6)
     if not np.all(arr[:, :, 2] == ids[None, :]):
