@@ -69,22 +69,46 @@ def reconstruct(
         CenterChoice,
         typer.Option("--center", help="Point moved in a straight line: centroid, origin (needs rotated2) or paper (kappa = 0)."),
     ] = CenterChoice.centroid,
+    refine: Annotated[
+        bool,
+        typer.Option(
+            "--refine",
+            help="Refine by maximum likelihood over the rigid model (pixel reprojection error in "
+            "every image). If it does not converge the command fails (exit 1, no output): rerun "
+            "without --refine for the linear result.",
+        ),
+    ] = False,
 ) -> None:
     """Recover the projective motion parameters (paper §2.1-2.3) into a params file."""
     from vplan_cli.core.reconstruction import reconstruct as run
     from vplan_cli.io.features import Features
     from vplan_cli.io.files import read_model, write_model
-    from vplan_cli.io.params import Params
+    from vplan_cli.io.params import Params, RefinementReport
 
     feats = read_model(features, Features)
+    images = {role: img.as_dict() for role, img in feats.roles().items()}
     with about(features):
-        rec = run({role: img.as_dict() for role, img in feats.roles().items()}, center.value)
+        rec = run(images, center.value)
+        report = None
+        if refine:
+            from vplan_cli.core.refinement import refine_reconstruction, usable_images
+
+            rec, report = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
     params = Params.of(rec)
+    if report is not None:
+        summary = RefinementReport.of(report)
+        params = params.model_copy(update={"refined": True, "refinement": summary})
     write_model(out, params)
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)
+    refined = (
+        ""
+        if report is None
+        else f", refined: RMS {report.initial_rms_px:.3g} -> {report.final_rms_px:.3g} px"
+    )
     typer.echo(
         f"wrote {out}: {len(params.ids)} features, centre {params.center}, rotation "
         f"{params.rotation_angle_deg:.2f} deg, worst fit {worst[0]} {worst[1].residual_max_px:.3g} px"
+        f"{refined}"
     )
 
 

@@ -32,7 +32,6 @@ from scipy.optimize import least_squares
 
 from vplan_cli.core.geometry import homogeneous, rotation_matrix, skew
 from vplan_cli.core.reconstruction import (
-    LinearFit,
     ProjectiveReconstruction,
     RotationEstimate,
     projective_motion,
@@ -43,7 +42,7 @@ from vplan_cli.errors import DegenerateGeometryError, StageError
 ROTATION_ROLES = ("rotated", "rotated2")
 LEARNING_ROLES = ("initial", "translated", "desired", *ROTATION_ROLES)
 
-MAX_EVALUATIONS = 400
+MAX_EVALUATIONS = 1000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
@@ -54,6 +53,9 @@ GAUGE_WEIGHT = 1e3
 
 MIN_CONIC_EIGENVALUE = 1e-9
 """Smallest eigenvalue, relative to the largest, of an acceptable absolute conic ``M M^T``."""
+
+CONIC_CLIP = 1e-3
+"""An indefinite conic has its eigenvalues raised to this fraction of the largest."""
 
 
 @dataclass(frozen=True)
@@ -167,12 +169,17 @@ def absolute_conic(Gs: list[np.ndarray]) -> np.ndarray:
         candidates.extend(sym(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2]) for a in angles)
     best = max(candidates, key=conditioning)
     if conditioning(best) < MIN_CONIC_EIGENVALUE:
-        msg = (
-            "the learning motions do not fit one camera (no positive definite absolute conic "
-            "from the projective rotations); the linear reconstruction is too far off to refine"
-        )
-        raise DegenerateGeometryError(msg)
-    return best
+        # noise made every solution indefinite: the nearest positive definite matrix
+        lam, V = np.linalg.eigh(best)
+        if lam[-1] <= 0:
+            msg = (
+                "the learning motions do not fit one camera (no positive definite absolute "
+                "conic from the projective rotations); the linear reconstruction is too far off "
+                "to refine"
+            )
+            raise DegenerateGeometryError(msg)
+        best = (V * np.maximum(lam, CONIC_CLIP * lam[-1])) @ V.T
+    return np.asarray(best)
 
 
 def upper_triangular_factor(omega: np.ndarray) -> np.ndarray:
@@ -243,7 +250,7 @@ def initial_model(px: dict[str, np.ndarray], rec: ProjectiveReconstruction) -> R
         offsets.append(c)
     if rotations:
         A = np.vstack([np.eye(3) - Rr for Rr in rotations.values()])
-        origin = np.linalg.lstsq(A, np.concatenate(offsets), rcond=None)[0]
+        origin = np.linalg.lstsq(A, np.concatenate(offsets), rcond=1e-8)[0]  # least norm: κ
     return RigidModel(
         M=M,
         Y=Y,
@@ -413,7 +420,7 @@ def _rotation_estimate(
     origin: np.ndarray,
     Y: np.ndarray,
     T: np.ndarray,
-    linear: RotationEstimate | None,
+    linear: RotationEstimate,
 ) -> RotationEstimate:
     """``G0r = M R_r M^-1``, ``g_bar = (I - G0r) M o`` and the axis line (as eq. 22-23)."""
     T_inv = np.linalg.inv(T)
@@ -423,7 +430,6 @@ def _rotation_estimate(
     axis = T @ axis_px
     eig = np.linalg.eigvals(G)
     depths = ((Y - origin) @ R.T + origin) @ M.T
-    fit = linear.fit if linear is not None else LinearFit(np.zeros(0), np.zeros(1))
     return RotationEstimate(
         G=G,
         g_bar=g_bar,
@@ -433,7 +439,7 @@ def _rotation_estimate(
         axis=axis / np.linalg.norm(axis),
         point_on_axis=T @ g0_px,
         axis_singular_values=s_axis,
-        fit=fit,
+        fit=linear.fit,
     )
 
 
@@ -460,8 +466,8 @@ def projective_parameters(
         msg = "refinement: the refined features lie behind the camera; run without --refine"
         raise StageError(msg)
     rotations = {
-        role: _rotation_estimate(M, R, origin, Y, T, rec.rotations.get(role))
-        for role, R in model.rotations.items()
+        role: _rotation_estimate(M, model.rotations[role], origin, Y, T, est)
+        for role, est in rec.rotations.items()
         if origin is not None
     }
     if rec.center == "centroid":

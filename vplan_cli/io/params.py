@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import numpy as np
 from pydantic import Field, FiniteFloat, model_validator
 
 from vplan_cli.core.reconstruction import LinearFit, ProjectiveReconstruction
 from vplan_cli.io.common import Matrix3, Model, Vec2, Vec3
+
+if TYPE_CHECKING:
+    from vplan_cli.core import refinement
 
 Complex = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[re, im]")]
 
@@ -40,6 +43,39 @@ class RotationReport(Model):
     axis_singular_values: Vec3 = Field(description="of I - G0r; the last is ~0 (the axis)")
 
 
+class RefinementReport(Model):
+    """The maximum-likelihood refinement over the rigid model (``vplan reconstruct --refine``)."""
+
+    roles: list[str] = Field(description="the images fitted together")
+    initial_rms_px: FiniteFloat = Field(
+        description="reprojection RMS over all images of the rigid model at the linear solution"
+    )
+    final_rms_px: FiniteFloat = Field(description="reprojection RMS over all images, refined")
+    image_rms_px: dict[str, FiniteFloat] = Field(description="refined reprojection RMS per image")
+    evaluations: Annotated[int, Field(ge=0)]
+    iterations: Annotated[int, Field(ge=0)]
+    status: int = Field(description="scipy least_squares status (> 0: converged)")
+    message: str
+    intrinsics: Matrix3 | None = Field(
+        None, description="estimated K, pixels (when a learning rotation fixes it)"
+    )
+
+    @classmethod
+    def of(cls, report: refinement.RefinementReport) -> RefinementReport:
+        """From the core's report."""
+        return cls(
+            roles=list(report.roles),
+            initial_rms_px=report.initial_rms_px,
+            final_rms_px=report.final_rms_px,
+            image_rms_px=report.image_rms_px,
+            evaluations=report.evaluations,
+            iterations=report.iterations,
+            status=report.status,
+            message=report.message,
+            intrinsics=None if report.intrinsics is None else report.intrinsics.tolist(),
+        )
+
+
 class Params(Model):
     """A params file (``vplan reconstruct`` -> ``vplan plan``). Quantities in pixels, depths scaled."""
 
@@ -62,6 +98,8 @@ class Params(Model):
     fits: dict[str, FitReport]
     rotations: dict[str, RotationReport] = Field(default_factory=dict)
     axes_min_eigenvalue: FiniteFloat | None = None
+    refined: bool = Field(False, description="refined by maximum likelihood (--refine)")
+    refinement: RefinementReport | None = Field(None, description="present when refined")
 
     @model_validator(mode="after")
     def _lengths(self) -> Params:
