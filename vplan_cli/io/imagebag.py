@@ -50,6 +50,7 @@ class Frame:
         roi_offset: (x_offset, y_offset) of the image in the sensor.
         K: 3x3 intrinsics of the full sensor (CameraInfo ``k``).
         frame_id: the camera's frame id.
+        colour_encoding: how a colour image is recorded (its pixels are BGR either way).
     """
 
     image: np.ndarray
@@ -58,6 +59,7 @@ class Frame:
     roi_offset: tuple[int, int] = (0, 0)
     K: np.ndarray | None = None
     frame_id: str = "camera"
+    colour_encoding: Literal["bgr8", "rgb8"] = "bgr8"
 
 
 @dataclass(frozen=True)
@@ -176,14 +178,16 @@ def _header(ts: Any, storage: BagStorage, stamp_ns: int, frame_id: str, seq: int
     return Header(stamp=stamp, frame_id=frame_id)
 
 
-def _image_msg(ts: Any, header: Any, image: np.ndarray) -> Any:
+def _image_msg(ts: Any, header: Any, image: np.ndarray, colour_encoding: str) -> Any:
     colour = image.ndim == 3
     h, w = image.shape[:2]
+    if colour and colour_encoding == "rgb8":
+        image = image[:, :, ::-1]
     return ts.types[IMAGE](
         header=header,
         height=h,
         width=w,
-        encoding="bgr8" if colour else "mono8",
+        encoding=colour_encoding if colour else "mono8",
         is_bigendian=0,
         step=w * (3 if colour else 1),
         data=np.ascontiguousarray(image, dtype=np.uint8).reshape(-1),
@@ -278,7 +282,9 @@ def write_image_bag(
                     writer.write(
                         image_conn,
                         frame.stamp_ns,
-                        serialize(_image_msg(ts, header, frame.image), IMAGE),
+                        serialize(
+                            _image_msg(ts, header, frame.image, frame.colour_encoding), IMAGE
+                        ),
                     )
                     if comp_conn is not None:
                         msg = _compressed_msg(ts, header, frame.image, compressed_format)

@@ -1,0 +1,166 @@
+"""Tag detection against the exact projections of rendered tags."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.core.detection import detect_tags, diagonal_intersection, refine_by_edges, to_grey
+from vplan_cli.core.geometry import transform
+from vplan_cli.core.rendering import (
+    TagModel,
+    apply_homography,
+    render_tags,
+    sensor_image,
+    tag_frame,
+    tag_views,
+)
+from vplan_cli.errors import DegenerateGeometryError
+
+K = np.array([[900.0, 0.0, 320.4], [0.0, 900.0, 239.6], [0.0, 0.0, 1.0]])
+CAMERA = transform(Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(), np.array([0.0, 0.0, 0.8]))
+
+
+def _fixture() -> list[TagModel]:
+    """Four 4 cm tags on a non-planar fixture, ids 3, 8, 21, 40."""
+    tags = []
+    for k, (tag_id, x, y, z, lean) in enumerate(
+        [
+            (3, -0.06, -0.05, 0.0, 0.2),
+            (8, 0.06, -0.05, 0.03, -0.15),
+            (21, -0.06, 0.05, 0.02, 0.1),
+            (40, 0.06, 0.05, 0.0, 0.0),
+        ]
+    ):
+        normal = [math.sin(lean), 0.1 * k - 0.15, 1.0]
+        tags.append(
+            TagModel(id=tag_id, eTt=tag_frame(np.array([x, y, z]), normal, [0, 1, 0]), size_m=0.04)
+        )
+    return tags
+
+
+def _render(
+    rotvec: np.ndarray, shift: np.ndarray, blur: float = 0.0, noise: float = 0.0, seed: int = 0
+):
+    bTe = transform(Rotation.from_rotvec(rotvec).as_matrix(), shift)
+    views = tag_views(K, CAMERA, bTe, _fixture())
+    image = sensor_image(
+        render_tags(640, 480, views, 120.0), blur, noise, np.random.default_rng(seed)
+    )
+    return image, views
+
+
+@given(
+    h=st.tuples(*[st.floats(-0.3, 0.3)] * 8),
+    corners=st.tuples(*[st.floats(-1, 1)] * 8),
+)
+@settings(max_examples=100, deadline=None)
+def test_diagonal_intersection_is_the_image_of_the_centre(
+    h: tuple[float, ...], corners: tuple[float, ...]
+) -> None:
+    """Under any homography the diagonals of the image quad meet at the image of the centre."""
+    H = np.eye(3) + np.array([[h[0], h[1], h[2]], [h[3], h[4], h[5]], [h[6] * 0.5, h[7] * 0.5, 0]])
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    w = np.column_stack([square, np.ones(4)]) @ H.T
+    if np.any(w[:, 2] <= 0.1) or abs(np.linalg.det(H)) < 0.1:
+        return  # not a view of the square from its front
+    quad = w[:, :2] / w[:, 2:3]
+    centre = H @ np.array([0.0, 0.0, 1.0])
+    assert np.allclose(diagonal_intersection(quad), centre[:2] / centre[2], atol=1e-7)
+
+
+def test_corner_mean_is_biased_under_perspective_but_the_diagonals_are_not() -> None:
+    H = np.array([[10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.1, 0.0, 1.0]])
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    quad = apply_homography(H, square)
+    truth = apply_homography(H, np.array([[0.5, 0.5]]))[0]
+    assert np.allclose(diagonal_intersection(quad), truth)
+    assert np.linalg.norm(quad.mean(axis=0) - truth) > 0.05
+
+
+def test_degenerate_corners_are_refused() -> None:
+    with pytest.raises(DegenerateGeometryError, match="diagonals"):
+        diagonal_intersection(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]))
+
+
+@given(
+    rotvec=st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-math.pi, math.pi)).map(
+        np.array
+    ),
+    shift=st.tuples(st.floats(-0.05, 0.05), st.floats(-0.05, 0.05), st.floats(-0.1, 0.2)).map(
+        np.array
+    ),
+)
+@settings(max_examples=12, deadline=None)
+def test_detected_centres_match_the_exact_projections(
+    rotvec: np.ndarray, shift: np.ndarray
+) -> None:
+    image, views = _render(rotvec, shift)
+    found = detect_tags(image)
+    assert set(found.corners) == {v.id for v in views}
+    for view in views:
+        # corners come in the order aruco reports them: top-left, top-right, ... as read
+        assert np.abs(found.corners[view.id] - view.black_corners(1)).max() < 0.05
+        centre = apply_homography(view.H, np.array([[5.0, 5.0]]))[0]
+        assert np.linalg.norm(found.centres()[view.id] - centre) < 0.03
+
+
+@pytest.mark.parametrize(
+    ("blur", "noise", "bound"), [(1.0, 0.0, 0.05), (0.0, 2.0, 0.05), (1.0, 2.0, 0.08)]
+)
+def test_centres_stay_accurate_with_blur_and_noise(blur: float, noise: float, bound: float) -> None:
+    errors = []
+    for seed in range(3):
+        rotvec = np.array([0.3, -0.2, 0.7 * seed])
+        image, views = _render(rotvec, np.array([0.01, -0.02, 0.05]), blur, noise, seed)
+        centres = detect_tags(image).centres()
+        for view in views:
+            errors.append(
+                np.linalg.norm(
+                    centres[view.id] - apply_homography(view.H, np.array([[5.0, 5.0]]))[0]
+                )
+            )
+    assert np.sqrt(np.mean(np.square(errors))) < bound
+
+
+def test_edge_refinement_beats_opencv_subpix() -> None:
+    image, views = _render(np.array([0.35, 0.25, 0.4]), np.zeros(3))
+    truth = {v.id: v.black_corners(1) for v in views}
+
+    def rms(refinement: str) -> float:
+        found = detect_tags(image, refinement)  # type: ignore[arg-type]
+        return float(
+            np.sqrt(
+                np.mean([np.sum((found.corners[i] - c) ** 2, axis=1) for i, c in truth.items()])
+            )
+        )
+
+    assert rms("edges") < 0.5 * rms("subpix")
+
+
+def test_refinement_keeps_the_corners_it_cannot_measure() -> None:
+    flat = np.full((100, 100), 128, dtype=np.uint8)
+    quad = np.array([[30.0, 30.0], [70.0, 30.0], [70.0, 70.0], [30.0, 70.0]])
+    assert np.array_equal(refine_by_edges(flat, quad), quad)
+
+
+def test_a_tag_seen_twice_is_a_duplicate_and_an_empty_image_has_no_tags() -> None:
+    frame = tag_frame(np.zeros(3), [0, 0, 1], [0, 1, 0])
+    tags = [TagModel(5, frame, 0.04), TagModel(5, transform(np.eye(3), [0.08, 0, 0]) @ frame, 0.04)]
+    views = tag_views(K, CAMERA, np.eye(4), tags)
+    found = detect_tags(sensor_image(render_tags(640, 480, views)))
+    assert found.duplicates == (5,) and found.corners == {}
+    assert detect_tags(np.full((100, 100), 128, dtype=np.uint8)).corners == {}
+
+
+def test_to_grey_takes_mono_bgr_and_bgra() -> None:
+    bgr = np.zeros((4, 4, 3), dtype=np.uint8)
+    bgr[..., 1] = 200
+    assert to_grey(bgr).shape == (4, 4) and to_grey(bgr)[0, 0] == pytest.approx(0.587 * 200, abs=1)
+    assert to_grey(np.dstack([bgr, np.full((4, 4), 255, np.uint8)]))[0, 0] == to_grey(bgr)[0, 0]
+    assert to_grey(bgr[..., 1]).shape == (4, 4)
