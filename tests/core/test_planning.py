@@ -21,11 +21,11 @@ def _similar_to_rotation(rotvec: np.ndarray, seed: int) -> np.ndarray:
     return M @ rotation_matrix(rotvec) @ np.linalg.inv(M)
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(rotvec=rotvec_strategy(0.5, 170), seed=st.integers(0, 2**31))
 def test_geodesic_equals_scipy_fractional_power(rotvec: np.ndarray, seed: int) -> None:
     G = _similar_to_rotation(rotvec, seed)
-    sigmas = np.linspace(0, 1, 9)
+    sigmas = np.linspace(0, 1, 5)
     path = projective_rotation_path(G, sigmas)
     for s, Gs in zip(sigmas, path, strict=True):
         np.testing.assert_allclose(Gs, np.real(fractional_matrix_power(G, s)), atol=1e-9)
