@@ -197,7 +197,7 @@ def test_storage_is_chosen_by_name_and_option(tmp_path: Path) -> None:
     assert storage_for(tmp_path / "a") == "mcap"
     assert storage_for(tmp_path / "a.mcap") == "mcap"
     assert storage_for(tmp_path / "a", "sqlite3") == "sqlite3"
-    with pytest.raises(InputError, match=r"a \\*.bag path is a ROS1 bag"):
+    with pytest.raises(InputError, match=r"a \*.bag path is a ROS1 bag"):
         storage_for(tmp_path / "a.bag", "mcap")
 
 
