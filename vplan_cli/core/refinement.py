@@ -501,7 +501,7 @@ def refine_reconstruction(
     ids: np.ndarray,
     px: dict[str, np.ndarray],
     rec: ProjectiveReconstruction,
-    max_evaluations: int = MAX_EVALUATIONS,
+    max_evaluations: int | None = None,
 ) -> tuple[ProjectiveReconstruction, RefinementReport]:
     """Maximum-likelihood refinement of a linear reconstruction (same centre, same semantics).
 
@@ -511,7 +511,7 @@ def refine_reconstruction(
             ``translated``, ``desired``, and ``rotated`` (and ``rotated2``) for the
             centres that need them; extra rotation images sharpen the camera.
         rec: the linear reconstruction of the same images.
-        max_evaluations: residual evaluations allowed.
+        max_evaluations: residual evaluations allowed (default ``MAX_EVALUATIONS``).
 
     Returns:
         The refined reconstruction (``fits`` still the linear diagnostics) and a report.
@@ -544,7 +544,7 @@ def refine_reconstruction(
             ftol=TOLERANCE,
             xtol=TOLERANCE,
             gtol=TOLERANCE,
-            max_nfev=max_evaluations,
+            max_nfev=MAX_EVALUATIONS if max_evaluations is None else max_evaluations,
         )
     model = problem.unpack(result.x)
     final = problem.image_residuals(model)

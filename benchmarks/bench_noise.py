@@ -1,0 +1,289 @@
+"""How far from a rigid motion are the planned image trajectories under pixel noise?
+
+For the paper's scene (data/scenes/paper.json, ~35 px wide) and a realistic one
+(1280x1024 camera, K = [[1000, 0, 640], [0, 1000, 512], [0, 0, 1]], 12 features
+spanning ~200 px at 1.3 m), over many seeds: add Gaussian noise of sigma px to
+the exact learning images, reconstruct (linear §2.1–2.3, and linear + ML
+refinement) for each centre, plan 60 points, and at every waypoint fit a pose
+with the TRUE K and model points (PnP on K^-1-normalised points, then
+Levenberg–Marquardt on pixel residuals with the skewed K; OpenCV's projection
+ignores skew, so it is not used for the residual). Reported: the median and p90
+over all waypoints of the RMS pixel residual of that fit (0 = exactly rigid),
+the median end-effector position error of the fitted final pose (mm; the plan
+ends on the observed desired image, so this is the noise floor, equal for both
+methods) and the median over runs of the largest distance of the fitted
+end-effector origin from the ideal path of the chosen centre (mm).
+
+Run: .venv/bin/python benchmarks/bench_noise.py [--seeds 20] [--points 60]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import expm, logm
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.core.geometry import invert, rotation_matrix, transform
+from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
+from vplan_cli.core.refinement import refine_reconstruction, usable_images
+from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
+from vplan_cli.errors import VplanError
+from vplan_cli.io.files import read_model
+from vplan_cli.io.scene import Scene, learning_motions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A scene in camera coordinates and its exact images."""
+
+    name: str
+    K: np.ndarray
+    cT0: np.ndarray
+    cT1: np.ndarray
+    model: np.ndarray
+    motions: LearningMotions
+    images: dict[str, np.ndarray]
+
+
+def paper_truth() -> Truth:
+    scn = read_model(ROOT / "data" / "scenes" / "paper.json", Scene)
+    cTb = invert(scn.camera.pose.matrix())
+    cT0, cT1 = cTb @ scn.initial_pose.matrix(), cTb @ scn.desired_pose.matrix()
+    K = np.asarray(scn.camera.K, dtype=float)
+    motions = learning_motions(scn)
+    model = scn.model_points()
+    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
+    return Truth("paper", K, cT0, cT1, model, motions, images)
+
+
+def realistic_truth() -> Truth:
+    rng = np.random.default_rng(5)
+    corners = np.array([[x, y, z] for x in (0, 0.25) for y in (0, 0.25) for z in (0, 0.25)])
+    model = np.vstack([corners + rng.uniform(-0.03, 0.03, (8, 3)), rng.uniform(0, 0.25, (4, 3))])
+    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 512.0], [0.0, 0.0, 1.0]])
+    cT0 = transform(rotation_matrix(np.array([0.4, -0.3, 0.2])), np.array([-0.1, -0.1, 1.3]))
+    cT1 = cT0 @ transform(rotation_matrix(np.array([0.3, -0.8, 0.5])), np.array([0.1, -0.15, 0.1]))
+    motions = LearningMotions(
+        translation=np.array([0.1, 0.05, -0.05]),
+        rotation=np.radians([0.0, 0.0, 30.0]),
+        rotation2=np.radians([30.0, 0.0, 0.0]),
+    )
+    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
+    return Truth("realistic", K, cT0, cT1, model, motions, images)
+
+
+# --------------------------------------------------------------------------- ground truth of a plan
+
+
+def true_centre(truth: Truth, center: Center) -> np.ndarray:
+    """The plan's centre in the initial end-effector frame."""
+    if center == "centroid":
+        return np.asarray(truth.model.mean(axis=0))
+    if center == "origin":
+        return np.zeros(3)
+    cR0, ct0 = truth.cT0[:3, :3], truth.cT0[:3, 3]
+    a, d = truth.K @ ct0, truth.K @ cR0 @ truth.motions.rotation
+    g0 = a - (a @ d) / (d @ d) * d  # kappa = 0 in pixel w-space
+    return np.asarray(cR0.T @ (np.linalg.solve(truth.K, g0) - ct0))
+
+
+def ideal_origins(truth: Truth, center: Center, sigmas: np.ndarray) -> np.ndarray:
+    """(S, 3) camera-frame end-effector origins along the ideal rigid path of the centre."""
+    T01 = invert(truth.cT0) @ truth.cT1
+    R, t = T01[:3, :3], T01[:3, 3]
+    c = true_centre(truth, center)
+    L = np.real(logm(R))
+    origins = []
+    for s in sigmas:
+        o = -expm(s * L) @ c + c + s * (R @ c + t - c)  # the image of the origin (X = 0)
+        origins.append(truth.cT0[:3, :3] @ o + truth.cT0[:3, 3])
+    return np.asarray(origins)
+
+
+# --------------------------------------------------------------------------- pose fits
+
+
+def project(K: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Pixels of (..., N, 3) camera-frame points, skew included."""
+    w = X @ K.T
+    return np.asarray(w[..., :2] / w[..., 2:3])
+
+
+def fit_poses(
+    K: np.ndarray, model: np.ndarray, uv: np.ndarray, iterations: int = 60
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fit a pose to each of (B, N, 2) images with the true K and model.
+
+    PnP (SQPnP) on ``K^-1``-normalised points, then a batched Levenberg–Marquardt on
+    pixel residuals. Returns (B, 6) rotation vectors and translations, (B,) RMS px.
+    """
+    import cv2
+
+    K_inv = np.linalg.inv(K)
+    x = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ K_inv.T
+    x = x[..., :2] / x[..., 2:]
+    params = np.zeros((len(uv), 6))
+    for b, xb in enumerate(x):
+        ok, rvec, tvec = cv2.solvePnP(model, xb, np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
+        if ok:
+            params[b] = np.r_[rvec.ravel(), tvec.ravel()]
+        else:
+            params[b, 5] = 1.0
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        R = Rotation.from_rotvec(p[:, :3]).as_matrix()
+        X = np.einsum("bij,nj->bni", R, model) + p[:, None, 3:]
+        return (project(K, X) - uv).reshape(len(p), -1)
+
+    lam = np.full(len(uv), 1e-3)
+    r = residual(params)
+    cost = np.sum(r**2, axis=1)
+    for _ in range(iterations):
+        h = 1e-7
+        J = np.stack(
+            [(residual(params + h * e) - residual(params - h * e)) / (2 * h) for e in np.eye(6)],
+            axis=-1,
+        )
+        JtJ = np.einsum("bki,bkj->bij", J, J)
+        g = np.einsum("bki,bk->bi", J, r)
+        A = JtJ + lam[:, None, None] * (
+            np.eye(6) * np.einsum("bii->bi", JtJ)[:, :, None] + 1e-12 * np.eye(6)
+        )
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        trial = params + step
+        r_trial = residual(trial)
+        cost_trial = np.sum(r_trial**2, axis=1)
+        better = np.isfinite(cost_trial) & (cost_trial < cost)
+        params[better], r[better], cost[better] = trial[better], r_trial[better], cost_trial[better]
+        lam = np.where(better, lam / 3, lam * 4)
+        if np.all(np.abs(step).max(axis=1) < 1e-12):
+            break
+    rms = np.sqrt(cost / len(model))
+    return params, rms
+
+
+# --------------------------------------------------------------------------- the runs
+
+
+@dataclass
+class Tally:
+    """Pooled results of one (scene, sigma, centre, method)."""
+
+    runs: int = 0
+    failures: int = 0
+    residuals: list[np.ndarray] = field(default_factory=list)
+    final_position_mm: list[float] = field(default_factory=list)
+    path_deviation_mm: list[float] = field(default_factory=list)
+
+    def row(self) -> str:
+        if not self.residuals:
+            return (
+                f"{self.runs - self.failures:>3}/{self.runs:<3} {'-':>8} {'-':>8} {'-':>7} {'-':>7}"
+            )
+        res = np.concatenate(self.residuals)
+        return (
+            f"{self.runs - self.failures:>3}/{self.runs:<3} {np.median(res):8.3g} {np.percentile(res, 90):8.3g} "
+            f"{np.median(self.final_position_mm):7.3g} {np.median(self.path_deviation_mm):7.3g}"
+        )
+
+
+def evaluate(
+    truth: Truth, uv: np.ndarray, center: Center, sigmas: np.ndarray, tally: Tally
+) -> None:
+    params, rms = fit_poses(truth.K, truth.model, uv)
+    tally.residuals.append(rms)
+    tally.final_position_mm.append(1e3 * float(np.linalg.norm(params[-1, 3:] - truth.cT1[:3, 3])))
+    ideal = ideal_origins(truth, center, sigmas)
+    tally.path_deviation_mm.append(1e3 * float(np.linalg.norm(params[:, 3:] - ideal, axis=1).max()))
+
+
+def run(truth: Truth, sigma: float, seeds: int, points: int) -> dict[tuple[str, str], Tally]:
+    sigmas = sigmas_for(points)
+    tallies = {(c, m): Tally() for c in CENTERS for m in ("linear", "refined")}
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        ids = np.arange(len(truth.model))
+        images = {
+            role: {
+                int(i): (float(u), float(v))
+                for i, (u, v) in zip(ids, uv + rng.normal(0, sigma, uv.shape), strict=True)
+            }
+            for role, uv in truth.images.items()
+        }
+        for center in CENTERS:
+            lin, ref = tallies[center, "linear"], tallies[center, "refined"]
+            lin.runs += 1
+            ref.runs += 1
+            try:
+                rec = reconstruct(images, center)
+            except VplanError:
+                lin.failures += 1
+                ref.failures += 1
+                continue
+            for method, tally in (("linear", lin), ("refined", ref)):
+                try:
+                    if method == "refined":
+                        rec, _ = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
+                    uv = plan_image_trajectory(
+                        rec.G01,
+                        rec.g0,
+                        rec.g01,
+                        rec.initial_points,
+                        rec.initial_depths,
+                        sigmas,
+                        rec.normalisation,
+                        rec.desired_points,
+                    )[..., :2]
+                except VplanError:
+                    tally.failures += 1
+                    continue
+                evaluate(truth, uv, center, sigmas, tally)
+    return tallies
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--points", type=int, default=60)
+    parser.add_argument("--sigmas", type=float, nargs="+", default=[0.1, 0.5, 1.0])
+    parser.add_argument(
+        "--scenes", nargs="+", default=["paper", "realistic"], choices=["paper", "realistic"]
+    )
+    args = parser.parse_args()
+    truths = {"paper": paper_truth, "realistic": realistic_truth}
+    print(
+        f"{args.seeds} seeds, {args.points} points; per method: ok/runs, median and p90 over waypoints of "
+        "the RMS residual (px) of a rigid pose fit with the true K and model, median final EE position "
+        "error (mm), median largest EE distance from the ideal path of the centre (mm)"
+    )
+    header = f"{'scene':<10} {'sigma':>5} {'centre':<8} | {'linear':^43} | {'refined':^43}"
+    print(header)
+    print("-" * len(header))
+    for name in args.scenes:
+        truth = truths[name]()
+        for sigma in args.sigmas:
+            start = time.perf_counter()
+            tallies = run(truth, sigma, args.seeds, args.points)
+            for center in CENTERS:
+                print(
+                    f"{name:<10} {sigma:5.2f} {center:<8} | {tallies[center, 'linear'].row()} | "
+                    f"{tallies[center, 'refined'].row()}"
+                )
+            print(f"  ({time.perf_counter() - start:.1f} s)", file=sys.stderr)
+    print(
+        "columns per method: ok/runs  median_px  p90_px  final_EE_mm  path_dev_mm "
+        "(a failed run: the linear step or the refinement refused the data)"
+    )
+
+
+if __name__ == "__main__":
+    main()
