@@ -277,7 +277,7 @@ def _draw(
             ranges.append((lo, hi))
             worst = max((p.end_error for p in periods), default=float("nan"))
             lines.append(
-                f"{run.label}: {len(its)} iterations, final ||f - f_d|| {error[-1]:.3g} px, "
+                f"{run.label}: {len(its) - 1} iterations, final ||f - f_d|| {error[-1]:.3g} px, "
                 f"joints [{np.nanmin(lo):.3f}, {np.nanmax(hi):.3f}] rad, {len(periods)} "
                 f"regulation periods (largest end error {worst:.3g} px){pose_note}"
             )

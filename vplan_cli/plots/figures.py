@@ -267,7 +267,7 @@ def reference_error_figure(period_errors: np.ndarray, title: str) -> Figure:
     periods = np.arange(1, len(period_errors) + 1)
     ax.plot(periods, period_errors, "o-", ms=3, lw=0.8, color="C0", gid="period-error")
     _log_axis(ax, [np.asarray(period_errors)])
-    ax.set_xlabel("regulation period (reference image)")
+    ax.set_xlabel("regulation period")
     ax.set_ylabel("error at the end of the period (px)")
     ax.grid(True, lw=0.3)
     worst = float(np.nanmax(period_errors)) if len(period_errors) else math.nan
