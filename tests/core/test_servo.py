@@ -1,0 +1,177 @@
+"""The servo loop (eq. 45/46, §4 switching) on the paper's scene, and its stop rules."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vplan_cli.core.geometry import rotation_angle
+from vplan_cli.core.jacobian import perturbed_intrinsics, perturbed_pose
+from vplan_cli.core.kinematics import puma560
+from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.servo import Estimate, Plant, ServoSettings, servo
+from vplan_cli.core.simulation import learning_poses, simulate_images
+from vplan_cli.io.files import read_model
+from vplan_cli.io.params import Params
+from vplan_cli.io.scene import Scene, learning_motions
+
+SCENE = read_model(Path(__file__).resolve().parents[2] / "data" / "scenes" / "paper.json", Scene)
+assert SCENE.robot is not None
+Q0 = np.asarray(SCENE.robot.q_initial, dtype=float)
+bT1 = SCENE.desired_pose.matrix()
+PLANT = Plant(
+    robot=puma560(),
+    K=np.asarray(SCENE.camera.K, dtype=float),
+    bTc=SCENE.camera.pose.matrix(),
+    model_points=SCENE.model_points(),  # ids 1..8 in order
+)
+DEFAULT = ServoSettings()
+
+
+@cache
+def planned(points: int) -> tuple[np.ndarray, np.ndarray]:
+    """The plan of ``vplan plan --points N`` on the paper scene (centroid centre): uv, depths."""
+    poses = learning_poses(SCENE.initial_pose.matrix(), bT1, learning_motions(SCENE))
+    images = simulate_images(PLANT.K, PLANT.bTc, poses, SCENE.model_points())
+    ids = SCENE.feature_ids()
+    dicts = {r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)} for r, uv in images.items()}
+    prm = Params.of(reconstruct(dicts, "centroid"))
+    plan = plan_image_trajectory(sigmas=sigmas_for(points), **prm.arrays())
+    return plan[..., :2], plan[..., 2]
+
+
+def pose_errors(T: np.ndarray) -> tuple[float, float]:
+    return float(np.linalg.norm(T[:3, 3] - bT1[:3, 3])), rotation_angle(T[:3, :3].T @ bT1[:3, :3])
+
+
+def test_sixty_points_converge_to_the_papers_pose_inside_the_joint_limits() -> None:
+    uv, _ = planned(60)
+    run = servo(PLANT, Q0, uv, DEFAULT)
+    assert run.converged and run.stop_reason == "converged"
+    assert run.reference_reached == len(uv) - 1
+    assert np.linalg.norm(run.features[-1] - uv[-1].ravel()) <= 0.1
+    dp, dr = pose_errors(run.poses[-1])
+    assert dp <= 1e-3 and dr <= 1e-3
+    assert np.all(np.abs(run.q) < math.pi)
+    # the log is consistent with the plant
+    uv_end, _ = PLANT.project(run.q[-1])
+    np.testing.assert_allclose(run.features[-1], uv_end.ravel(), atol=1e-9)
+    np.testing.assert_allclose(run.poses[-1], PLANT.robot.fkine(run.q[-1]), atol=1e-12)
+    np.testing.assert_allclose(run.time, np.arange(run.iterations + 1) * DEFAULT.step)
+
+
+def test_references_are_taken_in_turn_below_the_threshold() -> None:
+    uv, _ = planned(30)
+    run = servo(PLANT, Q0, uv, DEFAULT)
+    refs = uv.reshape(len(uv), -1)
+    idx = run.reference_index
+    assert idx[0] == 1  # step 0 is the start image itself: passed at once
+    assert np.all(np.diff(idx) >= 0) and np.all(np.diff(idx) <= 1)
+    for k in np.flatnonzero(np.diff(idx)) + 1:
+        # switched at k: the image at k was within the threshold of the previous reference
+        assert np.linalg.norm(run.features[k] - refs[idx[k] - 1]) < DEFAULT.threshold_px
+    np.testing.assert_allclose(run.error_norm, np.linalg.norm(run.features - refs[idx], axis=1))
+    assert run.error_norm[-1] < DEFAULT.final_threshold_px
+
+
+def test_direct_run_reaches_the_pose_but_spins_the_joints() -> None:
+    """No intermediate points (Fig. 3): with this controller the pose is reached, far outside (-π, π)."""
+    uv, _ = planned(0)
+    run = servo(PLANT, Q0, uv, DEFAULT)
+    assert run.converged
+    assert np.abs(run.q).max() > 2 * math.pi
+
+
+def test_exact_estimate_is_the_true_jacobian() -> None:
+    uv, _ = planned(30)
+    true = servo(PLANT, Q0, uv, DEFAULT)
+    same = servo(PLANT, Q0, uv, DEFAULT, Estimate(K=PLANT.K.copy(), bTc=PLANT.bTc.copy(), depth_factor=1.0 + 1e-15))
+    assert same.iterations == true.iterations
+    np.testing.assert_allclose(same.q, true.q, atol=1e-9)
+
+
+def test_estimated_jacobian_with_planned_depths_tolerates_calibration_errors() -> None:
+    """Eq. (46): K 30 % off, camera pose 10° and 0.2 m off, depths from the scale-free plan."""
+    uv, depths = planned(60)
+    bTc_hat = perturbed_pose(PLANT.bTc, math.radians(10.0), 0.2)
+    scale = float((np.linalg.inv(bTc_hat) @ PLANT.robot.fkine(Q0))[2, 3])
+    est = Estimate(K=perturbed_intrinsics(PLANT.K, 0.3), bTc=bTc_hat, reference_depths=depths * scale)
+    run = servo(PLANT, Q0, uv, DEFAULT, est)
+    assert run.converged
+    dp, dr = pose_errors(run.poses[-1])
+    assert dp <= 1e-3 and dr <= 1e-3
+    assert np.all(np.abs(run.q) < math.pi)
+
+
+def test_an_unreachable_reference_stalls_and_says_where() -> None:
+    uv, _ = planned(10)
+    bad = uv.copy()
+    bad[6, 0] += 40.0  # one point of reference 6 off the rigid motion
+    run = servo(PLANT, Q0, bad, DEFAULT)
+    assert not run.converged and run.stop_reason == "stalled"
+    assert run.reference_index[-1] == 6 and run.reference_reached == 5
+    assert "reference 6 of 0..11" in run.stop_detail
+    assert run.iterations < DEFAULT.max_iterations
+    assert run.error_norm[-1] > 10.0
+
+
+def test_iteration_cap() -> None:
+    uv, _ = planned(60)
+    run = servo(PLANT, Q0, uv, ServoSettings(max_iterations=25))
+    assert run.stop_reason == "iteration_cap" and not run.converged
+    assert run.iterations == 25 and len(run.q) == 26
+    assert "iteration cap 25" in run.stop_detail
+
+
+def test_joint_step_limit() -> None:
+    uv, _ = planned(0)
+    run = servo(PLANT, Q0, uv, ServoSettings(max_joint_step=0.01, max_iterations=200))
+    assert np.abs(np.diff(run.q, axis=0)).max() <= 0.01 + 1e-12
+
+
+def test_pinv_at_the_singular_start_stays_finite() -> None:
+    uv, _ = planned(60)
+    run = servo(PLANT, Q0, uv, ServoSettings(inverse="pinv", max_iterations=50))
+    assert np.all(np.isfinite(run.q))
+
+
+class Slider:
+    """A 3-joint prismatic stand-in robot: ``bT_e`` = translation by ``q``."""
+
+    n = 3
+    qr = np.zeros(3)
+
+    def fkine(self, q: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, 3] = q
+        return T
+
+    def jacob0(self, q: np.ndarray) -> np.ndarray:
+        return np.vstack([np.eye(3), np.zeros((3, 3))])
+
+
+def test_features_behind_the_camera_stop_the_run() -> None:
+    square = np.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]])
+    plant = Plant(robot=Slider(), K=PLANT.K, bTc=np.eye(4), model_points=square)  # type: ignore[arg-type]
+    start, _ = plant.project(np.zeros(3))
+    goal, _ = plant.project(np.array([0.0, 0.0, -0.5]))  # twice as large: half the depth
+    # gain x step = 3: every step overshoots, the points are pushed through the camera
+    run = servo(plant, np.zeros(3), np.stack([start, goal]), ServoSettings(gain=300.0, step=0.01))
+    assert run.stop_reason == "diverged" and not run.converged
+    assert "left the front of the camera" in run.stop_detail
+    assert np.all(np.isfinite(run.features)) and np.all(plant.project(run.q[-1])[1] > 0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("gain", 0.0), ("step", -1.0), ("threshold_px", math.nan), ("max_iterations", 0), ("damping", -1.0),
+     ("max_joint_step", 0.0), ("stall_window", 0), ("stall_ratio", 1.0)],
+)
+def test_settings_problems(field: str, value: float) -> None:
+    assert [f for f, _ in ServoSettings(**{field: value}).problems()] == [field]  # type: ignore[arg-type]
+    assert DEFAULT.problems() == []
