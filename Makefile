@@ -46,6 +46,21 @@ figures: $(STAMP)
 	  $(foreach n,$(FIGURE_POINTS),--label "$(n) points") \
 	  --scene data/scenes/paper.json --out $(FIGURES)
 
+## The workcell scene through rendered 1280x1024 images and a recorded bag, end to end.
+## BAG=cell.bag (ROS1) by default; BAG=cell_mcap or BAG=cell_db BAG_STORAGE=sqlite3 for ROS2.
+WORKCELL    ?= data/scenes/workcell.json
+BAG         ?= cell.bag
+BAG_STORAGE ?=
+WC          := $(OUT)/workcell
+demo-workcell: $(STAMP)
+	$(VPLAN) simulate $(WORKCELL) --out $(WC)/sim --bag $(WC)/$(BAG) $(if $(BAG_STORAGE),--bag-storage $(BAG_STORAGE))
+	$(VPLAN) capture $(WC)/$(BAG) --topic /camera/image_raw --camera-info /camera/camera_info \
+	  --frame initial=0 --frame translated=1 --frame rotated=2 --frame desired=3 --frame rotated2=4 \
+	  --out $(WC)/capture
+	$(VPLAN) extract $(WC)/capture/capture.json --out $(WC)/features.json
+	$(VPLAN) reconstruct $(WC)/features.json --out $(WC)/params.json
+	$(VPLAN) plan $(WC)/params.json --points $(POINTS) --out $(WC)/trajectory.csv
+
 ## Regenerate schemas/*.json from the pydantic models.
 schemas: $(STAMP)
 	$(PY) -m vplan_cli.io.schemas schemas
