@@ -221,3 +221,14 @@ def test_matplotlib_and_rosbags_are_imported_only_by_the_command() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def test_out_that_is_a_file(
+    tmp_path: Path, inputs: dict, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "figs"
+    out.write_text("x")
+    code, _, stderr = _vplan(["figures", "-t", str(inputs["traj"]), "--out", str(out)], capsys)
+    assert code == 1
+    assert stderr == f"error: {out}: exists and is not a directory\n"
+    assert out.read_text() == "x"

@@ -107,6 +107,15 @@ def test_reference_errors() -> None:
     assert "largest end error 0.49 px" in fig.axes[0].get_title()
 
 
+def test_reference_errors_against_trajectory_steps() -> None:
+    errs = np.array([0.4, 0.3, 0.01])
+    fig = fg.reference_error_figure(errs, "run", steps=np.array([1, 2, 31]))
+    x, y = _xy(fig, "period-error")
+    np.testing.assert_array_equal(x, [1, 2, 31])
+    np.testing.assert_array_equal(y, errs)
+    assert fig.axes[0].get_xlabel() == "reference: trajectory step"
+
+
 def test_pose_errors(rng: np.random.Generator) -> None:
     its = np.arange(20)
     trans, rot = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))

@@ -135,3 +135,14 @@ def test_pose_errors_vanish_at_the_desired_pose() -> None:
     trans, rot = rm.pose_errors(bT1[None, :3, 3], R1.as_quat()[None], bT1)
     np.testing.assert_allclose(trans, 0.0, atol=1e-15)
     np.testing.assert_allclose(rot, 0.0, atol=1e-12)
+
+
+def test_trajectory_steps_match_references_to_planned_steps() -> None:
+    rng = np.random.default_rng(3)
+    planned = rng.uniform(-900, -300, (12, 16))
+    steps = np.array([1, 2, 5, 11])
+    np.testing.assert_array_equal(rm.trajectory_steps(planned[steps], planned), steps)
+    off = planned[steps].copy()
+    off[2, 7] += 1e-3  # no longer a step of the plan
+    assert rm.trajectory_steps(off, planned) is None
+    assert rm.trajectory_steps(planned[:, :8], planned) is None

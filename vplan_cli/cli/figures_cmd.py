@@ -113,6 +113,8 @@ def figures(
     from vplan_cli.io.scene import Scene
     from vplan_cli.io.trajectory import read_trajectory
 
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a directory", out)
     trajs = {path: read_trajectory(path) for path in dict.fromkeys(traj_paths)}
     scn = read_model(scene, Scene) if scene is not None else None
     paired = traj_paths * len(run_paths) if len(traj_paths) == 1 else traj_paths
@@ -246,10 +248,15 @@ def _draw(
             active = rm.active_references(fstamps, log.reference.stamps)
             periods = rm.regulation_periods(log.features.values, log.reference.values, active)
             period_errors = np.array([p.end_error for p in periods])
+            steps = None
+            if run.trajectory is not None and periods:
+                period_refs = log.reference.values[[p.reference for p in periods]]
+                planned_rows = run.trajectory.uv.reshape(len(run.trajectory.uv), -1)
+                steps = rm.trajectory_steps(period_refs, planned_rows)
             add(
                 f"{run.name}_reference_error",
                 fg.reference_error_figure(
-                    period_errors, f"{run.label}: error at the end of each regulation period"
+                    period_errors, f"{run.label}: error at the end of each regulation period", steps
                 ),
             )
 

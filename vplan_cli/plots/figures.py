@@ -255,19 +255,23 @@ def followed_image_trajectory_figure(
     return fig
 
 
-def reference_error_figure(period_errors: np.ndarray, title: str) -> Figure:
+def reference_error_figure(
+    period_errors: np.ndarray, title: str, steps: np.ndarray | None = None
+) -> Figure:
     """Fig. 10: the error to each reference at the end of its regulation period.
 
     Args:
         period_errors: (P,) ``||f - f_ref||`` at the end of each period, pixels.
         title: the figure title.
+        steps: (P,) the trajectory step of each period's reference, when known; the
+            periods are numbered 1..P otherwise.
     """
     fig = _figure()
     ax = fig.add_subplot()
-    periods = np.arange(1, len(period_errors) + 1)
-    ax.plot(periods, period_errors, "o-", ms=3, lw=0.8, color="C0", gid="period-error")
+    x = np.arange(1, len(period_errors) + 1) if steps is None else np.asarray(steps)
+    ax.plot(x, period_errors, "o-", ms=3, lw=0.8, color="C0", gid="period-error")
     _log_axis(ax, [np.asarray(period_errors)])
-    ax.set_xlabel("regulation period")
+    ax.set_xlabel("regulation period" if steps is None else "reference: trajectory step")
     ax.set_ylabel("error at the end of the period (px)")
     ax.grid(True, lw=0.3)
     worst = float(np.nanmax(period_errors)) if len(period_errors) else math.nan

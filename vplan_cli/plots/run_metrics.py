@@ -101,6 +101,26 @@ def regulation_periods(
     return periods
 
 
+def trajectory_steps(
+    references: np.ndarray, planned: np.ndarray, atol_px: float = 1e-6
+) -> np.ndarray | None:
+    """The step of a planned trajectory equal to each reference, or None if one matches none.
+
+    Args:
+        references: (P, 2N) reference images.
+        planned: (S, 2N) the planned trajectory, one row per step.
+        atol_px: largest difference of a matching pixel coordinate.
+    """
+    refs, plan = np.asarray(references, dtype=float), np.asarray(planned, dtype=float)
+    if refs.shape[1:] != plan.shape[1:]:
+        return None
+    diff = np.abs(refs[:, None, :] - plan[None, :, :]).max(axis=2)
+    steps = np.argmin(diff, axis=1)
+    if np.any(diff[np.arange(len(refs)), steps] > atol_px):
+        return None
+    return np.asarray(steps)
+
+
 def quaternion_matrices(quaternions: np.ndarray) -> np.ndarray:
     """(M, 3, 3) rotation matrices of (M, 4) quaternions ``qx, qy, qz, qw`` (normalised first)."""
     q = np.asarray(quaternions, dtype=float)
