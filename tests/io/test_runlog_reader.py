@@ -235,3 +235,47 @@ def test_not_a_bag(tmp_path: Path, make, message: str) -> None:  # type: ignore[
 def test_unknown_topic_asked_for_is_a_programming_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="/vplan/nope"):
         read_run_log(tmp_path / "x.bag", topics=["/vplan/nope"])
+
+
+@pytest.mark.parametrize("name", ["run.bag", "run.mcap", "run_dir"])
+def test_reads_what_vplan_servo_writes(tmp_path: Path, name: str) -> None:
+    """The contract between the servo's writer (vplan_cli.io.runlog) and this reader."""
+    from scipy.spatial.transform import Rotation
+
+    from vplan_cli.io.runlog import RunRecord, write_run_log
+    from vplan_cli.plots import run_metrics as rm
+
+    rng = np.random.default_rng(11)
+    M, N, S = 30, 4, 5
+    poses = np.tile(np.eye(4), (M, 1, 1))
+    poses[:, :3, :3] = Rotation.from_rotvec(rng.uniform(-1.5, 1.5, (M, 3))).as_matrix()
+    poses[:, :3, 3] = rng.uniform(-1, 1, (M, 3))
+    index = np.repeat([1, 2, 4, 4, 4, 4], 5)  # starts at reference 1 and skips 3, as a servo may
+    record = RunRecord(
+        stamps_ns=np.arange(M, dtype=np.int64) * 10_000_000,
+        joint_names=[f"q{j + 1}" for j in range(6)],
+        q=rng.uniform(-3, 3, (M, 6)),
+        dq=rng.uniform(-1, 1, (M, 6)),
+        poses=poses,
+        features=rng.uniform(-900, -300, (M, 2 * N)),
+        reference_index=index,
+        references=rng.uniform(-900, -300, (S, 2 * N)),
+        error_norm=rng.uniform(0, 10, M),
+    )
+    path = tmp_path / name
+    write_run_log(path, record)
+    log = read_run_log(path)
+    np.testing.assert_array_equal(log.joints.values, record.q)
+    np.testing.assert_array_equal(log.joints.stamps, record.stamps_ns)
+    assert log.joint_names == tuple(record.joint_names)
+    np.testing.assert_array_equal(log.positions(), poses[:, :3, 3])
+    np.testing.assert_allclose(
+        rm.quaternion_matrices(log.quaternions()), poses[:, :3, :3], atol=1e-12
+    )
+    np.testing.assert_array_equal(log.features.values, record.features)
+    np.testing.assert_array_equal(log.error_norm.values[:, 0], record.error_norm)
+    np.testing.assert_array_equal(log.reference.values, record.references[[1, 2, 4]])
+    # the periods found from the log are the servo's own reference switches
+    active = rm.active_references(log.features.stamps, log.reference.stamps)
+    periods = rm.regulation_periods(log.features.values, log.reference.values, active)
+    assert [(p.first, p.last) for p in periods] == [(0, 4), (5, 9), (10, 29)]
