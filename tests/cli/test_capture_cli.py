@@ -339,3 +339,22 @@ def test_extract_fails_cleanly_on_bad_captures(vplan: Any, small: Path, tmp_path
         vplan("extract", tmp_path / "nothing.json", "--out", tmp_path / "f.json"), 1, "no such file"
     )
     assert not (tmp_path / "f.json").exists()
+
+
+def test_bag_storage_options_are_checked(vplan: Any, tmp_path: Path) -> None:
+    result = vplan("simulate", WORKCELL, "--out", tmp_path / "a", "--bag-storage", "mcap")
+    _one_line_error(result, 2, "--bag-storage: needs --bag")
+    result = vplan(
+        "simulate",
+        WORKCELL,
+        "--out",
+        tmp_path / "a",
+        "--bag",
+        tmp_path / "a.bag",
+        "--bag-storage",
+        "sqlite3",
+    )
+    _one_line_error(
+        result, 1, "--bag-storage: sqlite3 is a ROS2 storage; a *.bag path is a ROS1 bag"
+    )
+    assert not (tmp_path / "a").exists()

@@ -126,6 +126,8 @@ def render_learning(
     )
     from vplan_cli.io.imagebag import IMAGE_TOPIC, Frame, storage_for, write_image_bag
 
+    if bag is None and bag_storage is not None:
+        raise UsageError("needs --bag", "--bag-storage")
     if scn.markers is None:
         if bag is not None:
             msg = f"scene {scn.name!r} has no markers: no images to record (only features.json)"
