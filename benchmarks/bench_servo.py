@@ -38,7 +38,13 @@ SCENE_PATH = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.js
 
 
 def per_point_iteration(
-    ets: object, K: np.ndarray, cTb: np.ndarray, P: np.ndarray, q: np.ndarray, ref: np.ndarray, mu: float
+    ets: object,
+    K: np.ndarray,
+    cTb: np.ndarray,
+    P: np.ndarray,
+    q: np.ndarray,
+    ref: np.ndarray,
+    mu: float,
 ) -> np.ndarray:
     """One servo step, point by point, as eq. (35)-(45) read (with k2 in the v rows)."""
     T = ets.eval(q)  # type: ignore[attr-defined]
@@ -85,11 +91,18 @@ def main() -> None:
     cTb = invert(bTc)
     P = scene.model_points()
     plant = Plant(robot=robot, K=K, bTc=bTc, model_points=P)
-    poses = learning_poses(scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene))
+    poses = learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
     images = simulate_images(K, bTc, poses, P)
     ids = scene.feature_ids()
-    dicts = {r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)} for r, uv in images.items()}
-    uv = plan_image_trajectory(sigmas=sigmas_for(60), **Params.of(reconstruct(dicts, "centroid")).arrays())[..., :2]
+    dicts = {
+        r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)}
+        for r, uv in images.items()
+    }
+    uv = plan_image_trajectory(
+        sigmas=sigmas_for(60), **Params.of(reconstruct(dicts, "centroid")).arrays()
+    )[..., :2]
     q0 = np.asarray(scene.robot.q_initial, dtype=float)
 
     per_iter = []
@@ -97,7 +110,9 @@ def main() -> None:
         run = servo(plant, q0, uv, ServoSettings())
         per_iter.append(run.wall_time_s / run.iterations * 1e6)
     print(f"servo loop, 60 points, {run.iterations} iterations ({run.stop_reason}):")
-    print(f"  {min(per_iter):7.1f} us/iteration best, {statistics.median(per_iter):7.1f} median of {args.repeats}")
+    print(
+        f"  {min(per_iter):7.1f} us/iteration best, {statistics.median(per_iter):7.1f} median of {args.repeats}"
+    )
 
     q = q0 + 0.3
     T = robot.fkine(q)
@@ -111,8 +126,12 @@ def main() -> None:
         "fkine (C facade, used)": lambda: robot.fkine(q),
         "jacob0 (C facade, used)": lambda: robot.jacob0(q),
         "FeatureJacobian (vectorised)": lambda: fast(uv_now, z, J0, T),
-        "eq. (40)-(44) literal products": lambda: feature_jacobian_literal(K, cTb, uv_now, z, J0, T[:3, 3]),
-        "per-point Python loop, one iteration": lambda: per_point_iteration(robot.ets, K, cTb, P, q, ref, 0.5),
+        "eq. (40)-(44) literal products": lambda: feature_jacobian_literal(
+            K, cTb, uv_now, z, J0, T[:3, 3]
+        ),
+        "per-point Python loop, one iteration": lambda: per_point_iteration(
+            robot.ets, K, cTb, P, q, ref, 0.5
+        ),
     }
     print("parts (us per call, best / median):")
     for name, fn in parts.items():

@@ -71,13 +71,24 @@ def test_sixty_points_converge(tmp_path: Path, plans, vplan) -> None:  # type: i
     assert len(log.features.values) == s["iterations"] + 1
     np.testing.assert_allclose(log.joint_states.values.min(axis=0), s["joint_min"])
     np.testing.assert_allclose(log.joint_states.values.max(axis=0), s["joint_max"])
-    assert np.linalg.norm(log.features.values[-1] - log.reference.values[-1]) == pytest.approx(s["final_feature_error_px"])
+    assert np.linalg.norm(log.features.values[-1] - log.reference.values[-1]) == pytest.approx(
+        s["final_feature_error_px"]
+    )
     np.testing.assert_allclose(np.diff(log.joint_states.stamps_ns), 10_000_000)
 
 
 def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
     summary = tmp_path / "s.json"
-    res = vplan("servo", plans[0], "--scene", PAPER_SCENE, "--out", tmp_path / "run.bag", "--summary", summary)
+    res = vplan(
+        "servo",
+        plans[0],
+        "--scene",
+        PAPER_SCENE,
+        "--out",
+        tmp_path / "run.bag",
+        "--summary",
+        summary,
+    )
     s = json.loads(summary.read_text())
     assert res.code == (0 if s["converged"] else 3)
     assert not s["joints_within_limits"] and not s["joints_within_pi"]
@@ -86,7 +97,18 @@ def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan)
 
 def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
     bag, summary = tmp_path / "run.bag", tmp_path / "s.json"
-    res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", bag, "--summary", summary, "--max-iterations", 40)
+    res = vplan(
+        "servo",
+        plans[60],
+        "--scene",
+        PAPER_SCENE,
+        "--out",
+        bag,
+        "--summary",
+        summary,
+        "--max-iterations",
+        40,
+    )
     assert res.code == 3, res.err
     s = json.loads(summary.read_text())
     assert not s["converged"] and s["iterations"] == 40 and s["stop_reason"] == "iteration_cap"
@@ -97,21 +119,40 @@ def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan
 def test_estimated_jacobian(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
     summary = tmp_path / "s.json"
     res = vplan(
-        "servo", plans[60], "--scene", PAPER_SCENE, "--out", tmp_path / "run_dir", "--summary", summary,
-        "--jacobian", "estimated", "--intrinsics-error", 0.3, "--camera-rotation-error", 10,
-        "--camera-translation-error", 0.2,
+        "servo",
+        plans[60],
+        "--scene",
+        PAPER_SCENE,
+        "--out",
+        tmp_path / "run_dir",
+        "--summary",
+        summary,
+        "--jacobian",
+        "estimated",
+        "--intrinsics-error",
+        0.3,
+        "--camera-rotation-error",
+        10,
+        "--camera-translation-error",
+        0.2,
     )
     s = json.loads(summary.read_text())
     assert res.code == 0, res.out
     assert s["controller"]["jacobian"] == "estimated"
     est = s["estimate"]
-    assert est["depth"] == "planned" and est["intrinsics_error"] == 0.3 and est["depth_scale_m"] > 1.0
+    assert (
+        est["depth"] == "planned" and est["intrinsics_error"] == 0.3 and est["depth_scale_m"] > 1.0
+    )
     assert s["final_position_error_m"] <= 1e-3 and s["joints_within_pi"]
     assert (tmp_path / "run_dir" / "metadata.yaml").is_file()
 
 
 def test_ids_must_match_the_scene(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
-    bad = rewrite(plans[60], tmp_path / "t.csv", lambda r: {**r, "id": str(int(r["id"]) + 10 if r["id"] == "8" else r["id"])})
+    bad = rewrite(
+        plans[60],
+        tmp_path / "t.csv",
+        lambda r: {**r, "id": str(int(r["id"]) + 10 if r["id"] == "8" else r["id"])},
+    )
     outs = [tmp_path / "run.mcap", tmp_path / "s.json"]
     res = vplan("servo", bad, "--scene", PAPER_SCENE, "--out", outs[0], "--summary", outs[1])
     _clean_failure(res, 1, str(bad), outs, "missing [8], extra [18]")
@@ -125,7 +166,9 @@ def test_trajectory_of_another_scene(tmp_path: Path, plans, vplan) -> None:  # t
 
 
 def test_planned_depths_need_the_depth_column(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
-    bare = rewrite(plans[60], tmp_path / "t.csv", lambda r: {k: v for k, v in r.items() if k != "depth"})
+    bare = rewrite(
+        plans[60], tmp_path / "t.csv", lambda r: {k: v for k, v in r.items() if k != "depth"}
+    )
     outs = [tmp_path / "run.mcap"]
     res = vplan("servo", bare, "--scene", PAPER_SCENE, "--out", outs[0], "--jacobian", "estimated")
     _clean_failure(res, 1, str(bare), outs, "no depth column")

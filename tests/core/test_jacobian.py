@@ -33,7 +33,11 @@ ROBOT = puma560()
 Q_DESIRED = np.array([1.891, 2.686, -0.754, 1.453, -1.401, -0.869])  # ikine 'lun' (NOTES.md)
 
 intrinsics = st.tuples(
-    st.floats(300, 1500), st.floats(300, 1500), st.floats(-200, 200), st.floats(-500, 1000), st.floats(-500, 1000)
+    st.floats(300, 1500),
+    st.floats(300, 1500),
+    st.floats(-200, 200),
+    st.floats(-500, 1000),
+    st.floats(-500, 1000),
 ).map(lambda p: np.array([[p[0], p[2], p[3]], [0.0, p[1], p[4]], [0.0, 0.0, 1.0]]))
 rotations = st.integers(0, 2**32 - 1).map(lambda s: Rotation.random(random_state=s).as_matrix())
 vectors = st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3).map(np.array)
@@ -91,7 +95,9 @@ def test_fast_form_equals_the_literal_product(K_hat, R, t, N, seed) -> None:  # 
     bTe[:3, :3], bTe[:3, 3] = Rotation.random(random_state=seed).as_matrix(), rng.normal(size=3)
     fast = FeatureJacobian(K_hat, cTb)
     literal = feature_jacobian_literal(K_hat, cTb, uv, z, J0, bTe[:3, 3])
-    np.testing.assert_allclose(fast(uv, z, J0, bTe), literal, rtol=1e-9, atol=1e-9 * np.abs(literal).max())
+    np.testing.assert_allclose(
+        fast(uv, z, J0, bTe), literal, rtol=1e-9, atol=1e-9 * np.abs(literal).max()
+    )
     assert fast(uv, z, J0, bTe).shape == (2 * N, 6)
 
 
@@ -112,7 +118,9 @@ def test_image_jacobian_maps_the_camera_twist(K_, seed) -> None:  # type: ignore
     X = rng.uniform([-1, -1, 1], [1, 1, 4], (5, 3))
     twist = rng.normal(size=6)
     uv, z = project(K_, X)
-    np.testing.assert_allclose(image_jacobian(K_, uv, z) @ twist, camera_motion_fd(K_, X, twist), rtol=1e-6, atol=1e-4)
+    np.testing.assert_allclose(
+        image_jacobian(K_, uv, z) @ twist, camera_motion_fd(K_, X, twist), rtol=1e-6, atol=1e-4
+    )
 
 
 def test_the_papers_printed_v_rows_are_a_typo() -> None:
@@ -142,7 +150,9 @@ def test_twist_transform_eq36(R, t, V_b, W_b, X_b) -> None:  # type: ignore[no-u
     cTb[:3, :3], cTb[:3, 3] = R, t
     cV = twist_transform(cTb) @ np.concatenate([V_b, W_b])
     X_c = R @ X_b + t
-    np.testing.assert_allclose(cV[:3] + np.cross(cV[3:], X_c), R @ (V_b + np.cross(W_b, X_b)), atol=1e-12)
+    np.testing.assert_allclose(
+        cV[:3] + np.cross(cV[3:], X_c), R @ (V_b + np.cross(W_b, X_b)), atol=1e-12
+    )
 
 
 def test_perturbations() -> None:

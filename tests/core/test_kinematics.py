@@ -26,13 +26,17 @@ def test_ready_pose_is_the_papers_bT0() -> None:
     np.testing.assert_allclose(T[:3, 3], [0.0203, -0.15, 0.8636], atol=1e-4)
     scene = read_model(PAPER, Scene)
     assert scene.robot is not None
-    np.testing.assert_allclose(ROBOT.fkine(np.array(scene.robot.q_initial)), scene.initial_pose.matrix(), atol=1e-12)
+    np.testing.assert_allclose(
+        ROBOT.fkine(np.array(scene.robot.q_initial)), scene.initial_pose.matrix(), atol=1e-12
+    )
 
 
 def test_pedestal_is_d1() -> None:
     with_pedestal = puma560(remove_pedestal=False)
     q = np.array([0.3, 1.0, -0.5, 0.2, 0.4, -0.1])
-    np.testing.assert_allclose(with_pedestal.fkine(q)[:3, 3] - ROBOT.fkine(q)[:3, 3], [0, 0, PEDESTAL_M], atol=1e-12)
+    np.testing.assert_allclose(
+        with_pedestal.fkine(q)[:3, 3] - ROBOT.fkine(q)[:3, 3], [0, 0, PEDESTAL_M], atol=1e-12
+    )
 
 
 @settings(max_examples=30, deadline=None)

@@ -39,7 +39,10 @@ def planned(points: int) -> tuple[np.ndarray, np.ndarray]:
     poses = learning_poses(SCENE.initial_pose.matrix(), bT1, learning_motions(SCENE))
     images = simulate_images(PLANT.K, PLANT.bTc, poses, SCENE.model_points())
     ids = SCENE.feature_ids()
-    dicts = {r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)} for r, uv in images.items()}
+    dicts = {
+        r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)}
+        for r, uv in images.items()
+    }
     prm = Params.of(reconstruct(dicts, "centroid"))
     plan = plan_image_trajectory(sigmas=sigmas_for(points), **prm.arrays())
     return plan[..., :2], plan[..., 2]
@@ -90,7 +93,13 @@ def test_direct_run_reaches_the_pose_but_spins_the_joints() -> None:
 def test_exact_estimate_is_the_true_jacobian() -> None:
     uv, _ = planned(30)
     true = servo(PLANT, Q0, uv, DEFAULT)
-    same = servo(PLANT, Q0, uv, DEFAULT, Estimate(K=PLANT.K.copy(), bTc=PLANT.bTc.copy(), depth_factor=1.0 + 1e-15))
+    same = servo(
+        PLANT,
+        Q0,
+        uv,
+        DEFAULT,
+        Estimate(K=PLANT.K.copy(), bTc=PLANT.bTc.copy(), depth_factor=1.0 + 1e-15),
+    )
     assert same.iterations == true.iterations
     np.testing.assert_allclose(same.q, true.q, atol=1e-9)
 
@@ -100,7 +109,9 @@ def test_estimated_jacobian_with_planned_depths_tolerates_calibration_errors() -
     uv, depths = planned(60)
     bTc_hat = perturbed_pose(PLANT.bTc, math.radians(10.0), 0.2)
     scale = float((np.linalg.inv(bTc_hat) @ PLANT.robot.fkine(Q0))[2, 3])
-    est = Estimate(K=perturbed_intrinsics(PLANT.K, 0.3), bTc=bTc_hat, reference_depths=depths * scale)
+    est = Estimate(
+        K=perturbed_intrinsics(PLANT.K, 0.3), bTc=bTc_hat, reference_depths=depths * scale
+    )
     run = servo(PLANT, Q0, uv, DEFAULT, est)
     assert run.converged
     dp, dr = pose_errors(run.poses[-1])
@@ -169,8 +180,16 @@ def test_features_behind_the_camera_stop_the_run() -> None:
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("gain", 0.0), ("step", -1.0), ("threshold_px", math.nan), ("max_iterations", 0), ("damping", -1.0),
-     ("max_joint_step", 0.0), ("stall_window", 0), ("stall_ratio", 1.0)],
+    [
+        ("gain", 0.0),
+        ("step", -1.0),
+        ("threshold_px", math.nan),
+        ("max_iterations", 0),
+        ("damping", -1.0),
+        ("max_joint_step", 0.0),
+        ("stall_window", 0),
+        ("stall_ratio", 1.0),
+    ],
 )
 def test_settings_problems(field: str, value: float) -> None:
     assert [f for f, _ in ServoSettings(**{field: value}).problems()] == [field]  # type: ignore[arg-type]

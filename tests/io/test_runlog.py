@@ -51,7 +51,9 @@ def test_round_trip(tmp_path: Path, name: str) -> None:
     # the reference is published at the start and at every switch, stamped then
     switches = np.flatnonzero(np.diff(rec.reference_index, prepend=-1))
     np.testing.assert_array_equal(log.reference.stamps_ns, rec.stamps_ns[switches])
-    np.testing.assert_array_equal(log.reference.values, rec.references[rec.reference_index[switches]])
+    np.testing.assert_array_equal(
+        log.reference.values, rec.references[rec.reference_index[switches]]
+    )
     assert not list(tmp_path.glob(".*")), "temporary left behind"
 
 
@@ -113,7 +115,9 @@ def test_replaces_an_earlier_log(tmp_path: Path) -> None:
     for name in NAMES:
         write_run_log(tmp_path / name, record(seed=1))
         write_run_log(tmp_path / name, record(seed=2))
-        np.testing.assert_array_equal(read_run_log(tmp_path / name).joint_states.values, record(seed=2).q)
+        np.testing.assert_array_equal(
+            read_run_log(tmp_path / name).joint_states.values, record(seed=2).q
+        )
 
 
 def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
@@ -140,6 +144,15 @@ def test_reader_errors(tmp_path: Path) -> None:
     other = tmp_path / "other.bag"
     with Writer(other) as writer:
         conn = writer.add_connection("/chatter", "std_msgs/msg/Float64", typestore=store)
-        writer.write(conn, 1, store.serialize_ros1(store.types["std_msgs/msg/Float64"](data=1.0), "std_msgs/msg/Float64"))
-    with pytest.raises(InputError, match=r"no topic '/vplan/joint_states' in bag \(topics: /chatter \(std_msgs/msg/Float64\)\)"):
+        writer.write(
+            conn,
+            1,
+            store.serialize_ros1(
+                store.types["std_msgs/msg/Float64"](data=1.0), "std_msgs/msg/Float64"
+            ),
+        )
+    with pytest.raises(
+        InputError,
+        match=r"no topic '/vplan/joint_states' in bag \(topics: /chatter \(std_msgs/msg/Float64\)\)",
+    ):
         read_run_log(other)

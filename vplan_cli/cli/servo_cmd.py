@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -24,21 +24,21 @@ EXIT_NOT_CONVERGED = 3
 """CONTRACT.md: the run ended without converging; log and summary are written."""
 
 
-class InverseChoice(str, Enum):
+class InverseChoice(StrEnum):
     """``--inverse``: the J⁺ of eq. (45)."""
 
     dls = "dls"
     pinv = "pinv"
 
 
-class JacobianChoice(str, Enum):
+class JacobianChoice(StrEnum):
     """``--jacobian``: the true J (eq. 45) or an estimate from perturbed parameters (eq. 46)."""
 
     true = "true"
     estimated = "estimated"
 
 
-class DepthChoice(str, Enum):
+class DepthChoice(StrEnum):
     """``--depth``: the depths ẑ of the estimated Jacobian."""
 
     true = "true"
@@ -61,28 +61,102 @@ _OPTION = {
 
 def servo(
     trajectory: Annotated[Path, typer.Argument(help="Trajectory CSV (vplan plan).")],
-    scene: Annotated[Path, typer.Option("--scene", help="Scene file (JSON): camera, features, robot, desired pose.")],
-    out: Annotated[Path, typer.Option("--out", help="Bag log: *.bag ROS1, *.mcap or a directory ROS2 (mcap).")],
-    summary: Annotated[Path | None, typer.Option("--summary", help="Summary JSON to write.")] = None,
+    scene: Annotated[
+        Path,
+        typer.Option("--scene", help="Scene file (JSON): camera, features, robot, desired pose."),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", help="Bag log: *.bag ROS1, *.mcap or a directory ROS2 (mcap).")
+    ],
+    summary: Annotated[
+        Path | None, typer.Option("--summary", help="Summary JSON to write.")
+    ] = None,
     gain: Annotated[float, typer.Option("--gain", help="λ of eq. (45), 1/s.")] = 20.0,
     step: Annotated[float, typer.Option("--step", help="Fixed integration step Δt, s.")] = 0.01,
-    threshold: Annotated[float, typer.Option("--threshold", help="Switch to the next reference below this error, px.")] = 0.5,
-    final_threshold: Annotated[float, typer.Option("--final-threshold", help="Converged below this error to the last reference, px.")] = 0.01,
+    threshold: Annotated[
+        float,
+        typer.Option("--threshold", help="Switch to the next reference below this error, px."),
+    ] = 0.5,
+    final_threshold: Annotated[
+        float,
+        typer.Option(
+            "--final-threshold", help="Converged below this error to the last reference, px."
+        ),
+    ] = 0.01,
     max_iterations: Annotated[int, typer.Option("--max-iterations", help="Iteration cap.")] = 20000,
-    inverse: Annotated[InverseChoice, typer.Option("--inverse", help="dls: damped least squares; pinv: pseudo-inverse (the paper).")] = InverseChoice.dls,
-    damping: Annotated[float, typer.Option("--damping", help="μ of dls: (JᵀJ + μ²I)⁻¹Jᵀ, px/rad.")] = 0.5,
-    max_joint_step: Annotated[float | None, typer.Option("--max-joint-step", help="Limit every joint's step to this, rad per iteration.")] = None,
-    stall_window: Annotated[int, typer.Option("--stall-window", help="Stop as stalled after this many iterations without progress.")] = 500,
-    stall_ratio: Annotated[float, typer.Option("--stall-ratio", help="Progress = the error falls below this fraction of its best.")] = 0.99,
-    jacobian: Annotated[JacobianChoice, typer.Option("--jacobian", help="true (eq. 45) or estimated (eq. 46).")] = JacobianChoice.true,
-    intrinsics_error: Annotated[float, typer.Option("--intrinsics-error", help="Estimated K: focal lengths, skew x (1+e), principal point x (1-e).")] = 0.0,
-    camera_rotation_error: Annotated[float, typer.Option("--camera-rotation-error", help="Estimated camera pose rotated by this, degrees.")] = 0.0,
-    camera_translation_error: Annotated[float, typer.Option("--camera-translation-error", help="Estimated camera pose shifted by this, metres.")] = 0.0,
-    depth: Annotated[DepthChoice | None, typer.Option("--depth", help="Depths of the estimated J: planned (trajectory, scale-free), constant, true. Default planned.")] = None,
-    depth_error: Annotated[float, typer.Option("--depth-error", help="Estimated depths x (1+e).")] = 0.0,
-    start_tolerance: Annotated[float, typer.Option("--start-tolerance", help="Largest allowed distance between step 0 and the scene's initial image, px.")] = 5.0,
+    inverse: Annotated[
+        InverseChoice,
+        typer.Option(
+            "--inverse", help="dls: damped least squares; pinv: pseudo-inverse (the paper)."
+        ),
+    ] = InverseChoice.dls,
+    damping: Annotated[
+        float, typer.Option("--damping", help="μ of dls: (JᵀJ + μ²I)⁻¹Jᵀ, px/rad.")
+    ] = 0.5,
+    max_joint_step: Annotated[
+        float | None,
+        typer.Option(
+            "--max-joint-step", help="Limit every joint's step to this, rad per iteration."
+        ),
+    ] = None,
+    stall_window: Annotated[
+        int,
+        typer.Option(
+            "--stall-window", help="Stop as stalled after this many iterations without progress."
+        ),
+    ] = 500,
+    stall_ratio: Annotated[
+        float,
+        typer.Option(
+            "--stall-ratio", help="Progress = the error falls below this fraction of its best."
+        ),
+    ] = 0.99,
+    jacobian: Annotated[
+        JacobianChoice, typer.Option("--jacobian", help="true (eq. 45) or estimated (eq. 46).")
+    ] = JacobianChoice.true,
+    intrinsics_error: Annotated[
+        float,
+        typer.Option(
+            "--intrinsics-error",
+            help="Estimated K: focal lengths, skew x (1+e), principal point x (1-e).",
+        ),
+    ] = 0.0,
+    camera_rotation_error: Annotated[
+        float,
+        typer.Option(
+            "--camera-rotation-error", help="Estimated camera pose rotated by this, degrees."
+        ),
+    ] = 0.0,
+    camera_translation_error: Annotated[
+        float,
+        typer.Option(
+            "--camera-translation-error", help="Estimated camera pose shifted by this, metres."
+        ),
+    ] = 0.0,
+    depth: Annotated[
+        DepthChoice | None,
+        typer.Option(
+            "--depth",
+            help="Depths of the estimated J: planned (trajectory, scale-free; the default), "
+            "constant, true.",
+        ),
+    ] = None,
+    depth_error: Annotated[
+        float, typer.Option("--depth-error", help="Estimated depths x (1+e).")
+    ] = 0.0,
+    start_tolerance: Annotated[
+        float,
+        typer.Option(
+            "--start-tolerance",
+            help="Largest allowed distance between step 0 and the scene's initial image, px.",
+        ),
+    ] = 5.0,
 ) -> None:
-    """Servo the scene's robot along a planned image trajectory (eq. 35–46); exit 3 if not converged."""
+    """Servo the scene's robot along a planned image trajectory (eq. 35–46).
+
+    Exit 0 when converged, 3 when the run ended without converging (log and summary
+    are written either way).
+    """
     import numpy as np
 
     from vplan_cli.core.servo import ServoSettings
@@ -102,7 +176,12 @@ def servo(
     for field, problem in settings.problems():
         raise UsageError(problem, _OPTION[field])
     _check_estimate_options(
-        jacobian, intrinsics_error, camera_rotation_error, camera_translation_error, depth, depth_error
+        jacobian,
+        intrinsics_error,
+        camera_rotation_error,
+        camera_translation_error,
+        depth,
+        depth_error,
     )
     if not (math.isfinite(start_tolerance) and start_tolerance > 0):
         raise UsageError(f"must be a finite number > 0, got {start_tolerance}", "--start-tolerance")
@@ -126,9 +205,10 @@ def servo(
     scene_ids = {int(i) for i in scn.feature_ids()}
     traj_ids = {int(i) for i in traj.ids}
     if scene_ids != traj_ids:
+        missing, extra = sorted(scene_ids - traj_ids), sorted(traj_ids - scene_ids)
         msg = (
             f"feature ids {sorted(traj_ids)} do not match the ids {sorted(scene_ids)} of the "
-            f"scene {scene} (missing {sorted(scene_ids - traj_ids)}, extra {sorted(traj_ids - scene_ids)})"
+            f"scene {scene} (missing {missing}, extra {extra})"
         )
         raise InputError(msg, trajectory)
 
@@ -159,7 +239,9 @@ def servo(
             f"{trajectory}: last step is {desired_offset:.3g} px from the desired image of "
             f"{scene}: the servo regulates to the trajectory's"
         )
-    start_pose_error = float(np.linalg.norm(robot.fkine(q0)[:3, 3] - scn.initial_pose.matrix()[:3, 3]))
+    start_pose_error = float(
+        np.linalg.norm(robot.fkine(q0)[:3, 3] - scn.initial_pose.matrix()[:3, 3])
+    )
     if start_pose_error > 1e-3:
         _warn(
             f"{scene}: fkine(robot.q_initial) is {start_pose_error * 1e3:.3g} mm from initial_pose"
@@ -168,9 +250,16 @@ def servo(
     estimate, estimate_report = None, None
     if jacobian is JacobianChoice.estimated:
         estimate, estimate_report = _estimate(
-            scn, traj.depths, traj.uv.shape[:2], robot.fkine(q0), trajectory,
-            intrinsics_error, camera_rotation_error, camera_translation_error,
-            depth or DepthChoice.planned, depth_error,
+            scn,
+            traj.depths,
+            traj.uv.shape[:2],
+            robot.fkine(q0),
+            trajectory,
+            intrinsics_error,
+            camera_rotation_error,
+            camera_translation_error,
+            depth or DepthChoice.planned,
+            depth_error,
         )
 
     run = run_servo(plant, q0, traj.uv, settings, estimate)

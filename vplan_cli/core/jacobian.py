@@ -74,27 +74,27 @@ def feature_jacobian_literal(
     K: np.ndarray, cTb: np.ndarray, uv: np.ndarray, z: np.ndarray, J0: np.ndarray, bt_e: np.ndarray
 ) -> np.ndarray:
     """``J = J_img J_cst J_s(q)`` of eq. (40), (42)–(44), product by product: (2N, n)."""
-    return image_jacobian(K, uv, z) @ twist_transform(cTb) @ spatial_jacobian(J0, bt_e)
+    return np.asarray(image_jacobian(K, uv, z) @ twist_transform(cTb) @ spatial_jacobian(J0, bt_e))
 
 
 class FeatureJacobian:
     """The overall image Jacobian ``J(p, z, q)`` of eq. (44), vectorised over all points.
 
-    Built once per camera model (true, or estimated ``K̂, ĉT_b`` for eq. 46); each call
-    takes the current pixels, the (true or estimated) depths and the manipulator
-    Jacobian. Algebraically the same as :func:`feature_jacobian_literal`, regrouped so
-    that one evaluation is two small matrix products and a few element-wise ops.
+        Built once per camera model (true, or estimated ``K̂, ĉT_b`` for eq. 46); each call
+        takes the current pixels, the (true or estimated) depths and the manipulator
+        Jacobian. Algebraically the same as :func:`feature_jacobian_literal`, regrouped so
+        that one evaluation is two small matrix products and a few element-wise ops.
 
-    With ``a_r = k_r - u_r k3`` (eq. 32), ``[v; ω] = J0 q̇`` (end-effector origin
-    velocity) and ``ct_e`` the end-effector origin in the camera frame, eq. (33)–(38) give
-    ``z_i ṙ_i = a_rᵀ cẊ_i`` with ``cẊ_i = cR_b v + (cR_b ω) × (cX_i - ct_e)`` and
-``cX_i = z_i K⁻¹p_i``, for a pixel coordinate ``r_i``.
-    Each of ``k1ᵀ cR_b(...)``, ``k2ᵀ cR_b(...)``, ``k3ᵀ cR_b(...)`` is linear in
-    ``[z_i p_iᵀ, 1]``: ``[z_i p_iᵀ, 1] Ψ_r`` with
-    ``Ψ_r = [[K⁻ᵀ[k_r]× cR_b J0_ω], [k_rᵀ cR_b J0_v - ct_eᵀ [k_r]× cR_b J0_ω]]`` (4 x n),
-    and ``J_u = (α - u γ)/z``, ``J_v = (β - v γ)/z`` with ``α, β, γ`` from ``Ψ_1, Ψ_2, Ψ_3``.
-    The three ``Ψ_r`` are one product of a (12, 6) matrix with ``J0``; only its last
-    three rows depend on ``ct_e``.
+        With ``a_r = k_r - u_r k3`` (eq. 32), ``[v; ω] = J0 q̇`` (end-effector origin
+        velocity) and ``ct_e`` the end-effector origin in the camera frame, eq. (33)–(38) give
+        ``z_i ṙ_i = a_rᵀ cẊ_i`` with ``cẊ_i = cR_b v + (cR_b ω) × (cX_i - ct_e)`` and
+    ``cX_i = z_i K⁻¹p_i``, for a pixel coordinate ``r_i``.
+        Each of ``k1ᵀ cR_b(...)``, ``k2ᵀ cR_b(...)``, ``k3ᵀ cR_b(...)`` is linear in
+        ``[z_i p_iᵀ, 1]``: ``[z_i p_iᵀ, 1] Ψ_r`` with
+        ``Ψ_r = [[K⁻ᵀ[k_r]× cR_b J0_ω], [k_rᵀ cR_b J0_v - ct_eᵀ [k_r]× cR_b J0_ω]]`` (4 x n),
+        and ``J_u = (α - u γ)/z``, ``J_v = (β - v γ)/z`` with ``α, β, γ`` from ``Ψ_1, Ψ_2, Ψ_3``.
+        The three ``Ψ_r`` are one product of a (12, 6) matrix with ``J0``; only its last
+        three rows depend on ``ct_e`` (updated in place: an instance is not thread-safe).
     """
 
     def __init__(self, K: np.ndarray, cTb: np.ndarray) -> None:
@@ -106,9 +106,9 @@ class FeatureJacobian:
         C = np.zeros((4, 3, 6))  # row (j, r) of the product, j < 3: K⁻ᵀ [k_r]× R
         C[:3, :, 3:] = np.einsum("lj,rlc->jrc", K_inv, skR)
         C[3, :, :3] = self.K @ R
-        self._C = C.reshape(12, 6)
-        self._skR = skR.transpose(1, 0, 2).reshape(3, 9).copy()  # c @ this = [cᵀ[k_r]× R]_r
-        self._Kv = C[3, :, :3].copy()
+        self._C = C.reshape(12, 6)  # rows 9..11, columns 3..5 are filled per call
+        self._last3 = self._C[9:, 3:]
+        self._neg_skR = -skR.transpose(1, 0, 2).reshape(3, 9)  # c @ this = [-cᵀ[k_r]× R]_r
         self._cTb34 = self.cTb[:3].copy()
 
     @classmethod
@@ -143,17 +143,14 @@ class FeatureJacobian:
         """
         N, n = len(z), J0.shape[1]
         c = self._cTb34 @ bT_e[:, 3]
-        C = self._C.copy()
-        C[9:, :3] = self._Kv
-        C[9:, 3:] = (c @ self._skR).reshape(3, 3)
-        C[9:, 3:] *= -1.0
-        abg = (zp1 @ (C @ J0).reshape(4, 3 * n)).reshape(N, 3, n)
-        J = (abg[:, :2] - uv[:, :, None] * abg[:, 2:]) / z[:, None, None]
+        self._last3[...] = (c @ self._neg_skR).reshape(3, 3)
+        abg = (zp1 @ (self._C @ J0).reshape(4, 3 * n)).reshape(N, 3, n)
+        J: np.ndarray = (abg[:, :2] - uv[:, :, None] * abg[:, 2:]) / z[:, None, None]
         return J.reshape(2 * N, n)
 
 
 def perturbed_intrinsics(K: np.ndarray, rel: float) -> np.ndarray:
-    """``K̂`` for eq. (46): focal lengths and skew scaled by ``1 + rel``, principal point by ``1 - rel``."""
+    """``K̂`` for eq. (46): focal lengths and skew times ``1 + rel``, principal point ``1 - rel``."""
     Kh = np.asarray(K, dtype=float).copy()
     Kh[0, 0] *= 1.0 + rel
     Kh[1, 1] *= 1.0 + rel

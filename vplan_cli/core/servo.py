@@ -74,7 +74,9 @@ class ServoSettings:
         if self.max_joint_step is not None and not (
             math.isfinite(self.max_joint_step) and self.max_joint_step > 0
         ):
-            out.append(("max_joint_step", f"must be a finite number > 0, got {self.max_joint_step}"))
+            out.append(
+                ("max_joint_step", f"must be a finite number > 0, got {self.max_joint_step}")
+            )
         if self.stall_window < 1:
             out.append(("stall_window", f"must be >= 1, got {self.stall_window}"))
         if not (0 < self.stall_ratio < 1):
@@ -241,7 +243,7 @@ def servo(
         T = fk(q)
         zp1 = P1 @ (G @ T).T
         z = zp1[:, 2]
-        if not (np.all(z > 0) and np.all(np.isfinite(zp1))):
+        if not z.min() > 0.0:  # also catches NaN
             reason, detail = "diverged", _behind(z, k)
             k -= 1
             break
@@ -251,6 +253,10 @@ def servo(
             ref = nearest_reference(f, refs)
         e = f - refs[ref]
         err = math.sqrt(float(e @ e))
+        if not math.isfinite(err):
+            reason, detail = "diverged", f"features not finite at iteration {k}"
+            k -= 1
+            break
         while ref < last and err < thr:
             reached = ref
             ref += 1
@@ -301,9 +307,6 @@ def servo(
             if big > max_step:
                 dq *= max_step / big
         q = q + dq
-        if not np.all(np.isfinite(q)):
-            reason, detail = "diverged", f"joints not finite after iteration {k}"
-            break
         k += 1
     wall = time.perf_counter() - t_start
     K1 = k + 1
@@ -323,5 +326,7 @@ def servo(
 
 
 def _behind(z: np.ndarray, k: int) -> str:
-    bad = int(np.sum(~(z > 0)))
+    if not np.all(np.isfinite(z)):
+        return f"features not finite at iteration {k} (joints diverged)"
+    bad = int(np.sum(z <= 0))
     return f"{bad} feature point(s) left the front of the camera at iteration {k}"

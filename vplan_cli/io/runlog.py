@@ -149,9 +149,7 @@ def write_run_log(
             raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
     try:
         with atomic_path(path) as tmp:
-            if kind == "ros1":
-                _write(tmp, kind, record, progress)
-            elif kind == "ros2-dir":
+            if kind == "ros1" or kind == "ros2-dir":
                 _write(tmp, kind, record, progress)
             else:
                 bagdir = tmp.parent / "rosbag2"
@@ -192,7 +190,11 @@ def _write(
 
     def header(ns: int, frame: str) -> Any:
         stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-        return Header(seq=0, stamp=stamp, frame_id=frame) if ros1 else Header(stamp=stamp, frame_id=frame)
+        return (
+            Header(seq=0, stamp=stamp, frame_id=frame)
+            if ros1
+            else Header(stamp=stamp, frame_id=frame)
+        )
 
     if ros1:
         from rosbags.rosbag1 import Writer as Writer1
@@ -277,7 +279,7 @@ def read_run_log(path: Path) -> RunLog:
         else:
             from rosbags.highlevel import AnyReader
 
-            kind = "ros1" if path.suffix == ".bag" and path.is_file() else "ros2-dir"
+            kind: BagKind = "ros1" if path.suffix == ".bag" and path.is_file() else "ros2-dir"
             with AnyReader([path], default_typestore=_typestore(kind)) as reader:
                 found = {c.topic: c.msgtype for c in reader.connections}
                 _check_topics(path, found)

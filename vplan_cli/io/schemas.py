@@ -16,6 +16,7 @@ from vplan_cli.io.capture import Capture
 from vplan_cli.io.features import Features
 from vplan_cli.io.params import Params
 from vplan_cli.io.scene import Scene
+from vplan_cli.io.summary import Summary
 from vplan_cli.io.trajectory import TrajectoryRow
 
 
@@ -27,6 +28,7 @@ def file_models() -> dict[str, type[BaseModel]]:
         "params": Params,
         "trajectory-row": TrajectoryRow,
         "capture": Capture,
+        "summary": Summary,
     }
 
 

@@ -31,13 +31,17 @@ class ControllerReport(Model):
 class EstimateReport(Model):
     """The errors of the estimated Jacobian (eq. 46), when ``jacobian`` is ``estimated``."""
 
-    intrinsics_error: FiniteFloat = Field(description="relative: f, skew x (1+e), principal point x (1-e)")
+    intrinsics_error: FiniteFloat = Field(
+        description="relative: f, skew x (1+e), principal point x (1-e)"
+    )
     camera_rotation_error_deg: FiniteFloat
     camera_translation_error_m: FiniteFloat
     depth: Literal["true", "planned", "constant"]
     depth_error: FiniteFloat = Field(description="relative, multiplies the depths used")
     depth_scale_m: FiniteFloat | None = Field(
-        None, description="metres per unit scaled depth (planned/constant): estimated camera depth of the end-effector origin at the start"
+        None,
+        description="metres per unit scaled depth (planned/constant): the estimated camera's "
+        "depth of the end-effector origin at the start",
     )
 
 
@@ -68,7 +72,8 @@ class Summary(Model):
         description="largest distance between the trajectory's step 0 and the scene's initial image"
     )
     desired_image_offset_px: FiniteFloat = Field(
-        description="largest distance between the trajectory's last step and the scene's desired image"
+        description="largest distance between the trajectory's last step and the scene's "
+        "desired image"
     )
     wall_time_s: FiniteFloat = Field(description="the servo loop alone")
     time_per_iteration_us: FiniteFloat
