@@ -26,6 +26,12 @@ demo: $(STAMP)
 	$(VPLAN) simulate $(SCENE) --out $(OUT)/paper
 	$(VPLAN) reconstruct $(OUT)/paper/features.json --out $(OUT)/paper/params.json
 	$(VPLAN) plan $(OUT)/paper/params.json --points $(POINTS) --out $(OUT)/paper/trajectory.csv
+	$(VPLAN) servo $(OUT)/paper/trajectory.csv --scene $(SCENE) --out $(OUT)/paper/run.mcap --summary $(OUT)/paper/summary.json
+	@$(PY) -c "import json, sys; s = json.load(open(sys.argv[1])); \
+	print('servo report ($(POINTS) points):', 'converged' if s['converged'] else 'NOT converged', '-', s['stop_detail']); \
+	print(f\"  feature error {s['final_feature_error_px']:.4f} px, position {s['final_position_error_m']*1e3:.4f} mm, rotation {s['final_rotation_error_rad']*1e3:.4f} mrad\"); \
+	print('  joints min', [round(x, 2) for x in s['joint_min']], 'max', [round(x, 2) for x in s['joint_max']], 'rad'); \
+	print('  within the scene limits:', s['joints_within_limits'], '| within (-pi, pi):', s['joints_within_pi'], f\"| {s['time_per_iteration_us']:.0f} us/iteration\")" $(OUT)/paper/summary.json
 
 ## The paper's figure set (section 4, Figs. 2-12) on the paper scene: plan and servo for
 ## every point count (exit 3 = did not converge is a result, not a failure), then figures.
