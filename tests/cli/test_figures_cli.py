@@ -80,7 +80,7 @@ def test_every_figure_of_two_runs(
     final = np.linalg.norm(run_a.features[-1] - plan.uv[-1].reshape(-1))
     assert f"30 points: 39 iterations, final ||f - f_d|| {final:.3g} px" in stdout
     lo, hi = run_a.joints.min(), run_a.joints.max()
-    assert f"joints [{lo:.3f}, {hi:.3f}] rad, 4 regulation periods" in stdout
+    assert f"joints [{lo:.3f}, {hi:.3f}] rad, 4 regulation period(s)" in stdout
     assert "60: 23 iterations" in stdout
     assert f"wrote {len(expected)} figures to {out}" in stdout
 
@@ -146,6 +146,12 @@ def _same_names(tmp_path: Path) -> list[str]:
     return [str(one), str(two)]
 
 
+def _run_called_comparison(tmp_path: Path) -> list[str]:
+    one = write_sample_bag(tmp_path / "comparison.bag", sample_run())
+    two = write_sample_bag(tmp_path / "other.bag", sample_run())
+    return [str(one), str(two)]
+
+
 def _two_trajectories_three_runs(tmp_path: Path) -> list[str]:
     bag = str(write_sample_bag(tmp_path / "r.bag", sample_run()))
     return [bag, bag, bag, "-t", "a.csv", "-t", "b.csv"]
@@ -165,6 +171,11 @@ def _two_trajectories_three_runs(tmp_path: Path) -> list[str]:
         (_wrong_trajectory, 1, "error: {tmp}/t3.csv: has 3 features, the run {tmp}/r.bag has 8"),
         (_wrong_scene, 1, "error: {scene}: has 8 features, the run {tmp}/r.bag has 3"),
         (_same_names, 2, "error: RUNBAG: two inputs would write the same figure r_"),
+        (
+            _run_called_comparison,
+            2,
+            "error: RUNBAG: two inputs would write the same figure comparison_error",
+        ),
         (_two_trajectories_three_runs, 2, "error: --trajectory: given 2 times for 3 runs"),
         (lambda tmp: [], 2, "error: RUNBAG: give at least one run log or --trajectory"),
         (lambda tmp: ["x.bag", "--dpi", "0"], 2, "error: --dpi: must be > 0, got 0"),

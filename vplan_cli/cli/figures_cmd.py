@@ -139,6 +139,7 @@ def figures(
     names = [f"{_stem(p)}_planned" for p in trajs] + [
         f"{run.name}_{kind}" for run in loaded for kind in RUN_FIGURES
     ]
+    names += list(COMPARISON_FIGURES) if len(loaded) > 1 else []
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
         raise UsageError(
@@ -165,7 +166,8 @@ def _check_usage(runs: list[Path], trajs: list[Path], labels: list[str], dpi: in
 
 
 def _stem(path: Path) -> str:
-    return path.name[: -len(path.suffix)] if path.suffix in (".bag", ".mcap", ".csv") else path.name
+    known = (".bag", ".mcap", ".db3", ".csv")
+    return path.name[: -len(path.suffix)] if path.suffix in known else path.name
 
 
 def _draw(
@@ -286,7 +288,7 @@ def _draw(
             lines.append(
                 f"{run.label}: {len(its) - 1} iterations, final ||f - f_d|| {error[-1]:.3g} px, "
                 f"joints [{np.nanmin(lo):.3f}, {np.nanmax(hi):.3f}] rad, {len(periods)} "
-                f"regulation periods (largest end error {worst:.3g} px){pose_note}"
+                f"regulation period(s) (largest end error {worst:.3g} px){pose_note}"
             )
 
         if len(runs) > 1:
