@@ -35,9 +35,15 @@ class Roi(Model):
 class CameraRecord(Model):
     """What a ``sensor_msgs/CameraInfo`` message (or a simulated camera) says about the sensor."""
 
-    width: Annotated[int, Field(ge=0)] | None = Field(default=None, description="full sensor width, px")
-    height: Annotated[int, Field(ge=0)] | None = Field(default=None, description="full sensor height, px")
-    K: Matrix3 | None = Field(default=None, description="intrinsics as recorded (not used by the planner)")
+    width: Annotated[int, Field(ge=0)] | None = Field(
+        default=None, description="full sensor width, px"
+    )
+    height: Annotated[int, Field(ge=0)] | None = Field(
+        default=None, description="full sensor height, px"
+    )
+    K: Matrix3 | None = Field(
+        default=None, description="intrinsics as recorded (not used by the planner)"
+    )
     distortion_model: str | None = None
     D: list[FiniteFloat] | None = None
     frame_id: str | None = None
@@ -55,9 +61,15 @@ class CapturedImage(Model):
         None, description="0-based message index on the topic"
     )
     stamp_ns: int | None = Field(default=None, description="header stamp, ns")
-    bag_time_s: FiniteFloat | None = Field(default=None, description="log time from the bag's start, s")
-    camera: CameraRecord | None = Field(default=None, description="the CameraInfo nearest in time, if any")
-    joints: list[FiniteFloat] | None = Field(default=None, description="simulated robot joints, rad")
+    bag_time_s: FiniteFloat | None = Field(
+        default=None, description="log time from the bag's start, s"
+    )
+    camera: CameraRecord | None = Field(
+        default=None, description="the CameraInfo nearest in time, if any"
+    )
+    joints: list[FiniteFloat] | None = Field(
+        default=None, description="simulated robot joints, rad"
+    )
 
     @field_validator("file")
     @classmethod
