@@ -97,3 +97,44 @@ def test_workcell_runs_from_a_bag_to_a_plan(
             if int(r["step"]) == step
         }
         assert max(np.linalg.norm(planned[i] - truth[role][i]) for i in truth[role]) < 0.2
+
+
+def test_workcell_scene_keeps_its_promises() -> None:
+    """1280x1024, 8 AprilTag 36h11 tags on a non-coplanar fixture, all seen whole and apart."""
+    from vplan_cli.core.rendering import (
+        robot_through_poses,
+        tag_models,
+        tag_views,
+        visibility_problems,
+    )
+    from vplan_cli.core.simulation import learning_poses
+    from vplan_cli.io.files import read_model
+    from vplan_cli.io.scene import Scene, learning_motions
+
+    scene = read_model(WORKCELL, Scene)
+    assert (scene.camera.width, scene.camera.height) == (1280, 1024)
+    assert scene.markers is not None and scene.markers.dictionary == "apriltag_36h11"
+    assert scene.robot is not None and scene.robot.remove_pedestal
+    assert len(scene.markers.tags) == 8
+    centred = scene.model_points() - scene.model_points().mean(axis=0)
+    singular = np.linalg.svd(centred, compute_uv=False)
+    assert singular[2] / singular[0] > 0.05  # not coplanar
+    poses = learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
+    assert set(poses) == set(ROLES)
+    robot_through_poses(
+        np.asarray(scene.robot.q_initial), poses, scene.robot.limits()
+    )  # raises if not
+    by_id = {t.id: t for t in scene.markers.tags}
+    ids = scene.feature_ids()
+    models = tag_models(
+        ids,
+        scene.model_points(),
+        np.array([by_id[int(i)].normal for i in ids]),
+        np.array([by_id[int(i)].up for i in ids]),
+        scene.markers.size_m,
+    )
+    for bTe in poses.values():
+        views = tag_views(np.asarray(scene.camera.K), scene.camera.pose.matrix(), bTe, models)
+        assert visibility_problems(1280, 1024, views, margin_px=20.0) == []
