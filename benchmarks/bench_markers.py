@@ -14,6 +14,7 @@ import argparse
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from vplan_cli.core.detection import detect_tags
@@ -37,7 +38,9 @@ def main() -> None:
     assert scene.markers is not None and scene.camera.width and scene.camera.height
     K = np.asarray(scene.camera.K, dtype=float)
     bTc = scene.camera.pose.matrix()
-    poses = learning_poses(scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene))
+    poses = learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
     ids = scene.feature_ids()
     truth = simulate_images(K, bTc, poses, scene.model_points())
     by_id = {t.id: t for t in scene.markers.tags}
@@ -65,7 +68,9 @@ def main() -> None:
         f"workcell: {len(poses)} images {scene.camera.width}x{scene.camera.height}, {len(ids)} tags, "
         f"supersample {args.supersample} ({render_s:.2f} s per image), {args.seeds} noise draws per level"
     )
-    print(f"{'noise':>6} {'blur':>5} | {'edges RMS':>9} {'max':>6} | {'subpix RMS':>10} {'max':>6} | found")
+    print(
+        f"{'noise':>6} {'blur':>5} | {'edges RMS':>9} {'max':>6} | {'subpix RMS':>10} {'max':>6} | found"
+    )
     for noise in NOISE_GREY:
         for blur in BLUR_PX:
             errors: dict[str, list[float]] = {"edges": [], "subpix": []}
@@ -85,8 +90,35 @@ def main() -> None:
             row = f"{noise:6.1f} {blur:5.1f} |"
             for errs in errors.values():
                 e = np.asarray(errs)
-                row += f" {np.sqrt(np.mean(e**2)):9.4f} {e.max():6.3f} |" if e.size else "       n/a    n/a |"
+                row += (
+                    f" {np.sqrt(np.mean(e**2)):9.4f} {e.max():6.3f} |"
+                    if e.size
+                    else "       n/a    n/a |"
+                )
             print(f"{row} {found}/{total}")
+    imaging = scene.imaging
+    noise, blur = (imaging.noise_grey, imaging.blur_px) if imaging else (0.0, 0.0)
+    print(f"the scene's own imaging (noise {noise} grey, blur {blur} px) through CompressedImage:")
+    rng = np.random.default_rng(99)
+    grey = {role: sensor_image(image, blur, noise, rng) for role, image in irradiance.items()}
+    for label, ext, flags in (
+        ("png", ".png", []),
+        ("jpeg q95", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 95]),
+        ("jpeg q75", ".jpg", [cv2.IMWRITE_JPEG_QUALITY, 75]),
+    ):
+        errs = []
+        for role, image in grey.items():
+            _, buf = cv2.imencode(ext, image, flags)
+            centres = detect_tags(cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)).centres()
+            errs += [
+                float(np.linalg.norm(centres[int(i)] - truth[role][k]))
+                for k, i in enumerate(ids)
+                if int(i) in centres
+            ]
+        e = np.asarray(errs)
+        print(
+            f"  {label:9s} RMS {np.sqrt(np.mean(e**2)):.4f} px, max {e.max():.3f} px, {e.size}/{len(ids) * len(grey)} found"
+        )
 
 
 if __name__ == "__main__":
