@@ -37,6 +37,7 @@ demo: $(STAMP)
 ## every point count (exit 3 = did not converge is a result, not a failure), then figures.
 FIGURE_POINTS ?= 0 30 40 50 60 80
 FIGURES ?= $(OUT)/figures
+SERVO_OPTS ?=
 RUNS := $(OUT)/paper-runs
 
 figures: $(STAMP)
@@ -44,7 +45,7 @@ figures: $(STAMP)
 	$(VPLAN) reconstruct $(RUNS)/features.json --out $(RUNS)/params.json
 	for n in $(FIGURE_POINTS); do \
 	  $(VPLAN) plan $(RUNS)/params.json --points $$n --out $(RUNS)/trajectory_$$n.csv || exit 1; \
-	  $(VPLAN) servo $(RUNS)/trajectory_$$n.csv --scene data/scenes/paper.json \
+	  $(VPLAN) servo $(RUNS)/trajectory_$$n.csv --scene data/scenes/paper.json $(SERVO_OPTS) \
 	    --out $(RUNS)/run_$$n.mcap --summary $(RUNS)/summary_$$n.json || [ $$? -eq 3 ] || exit 1; \
 	done
 	$(VPLAN) figures $(foreach n,$(FIGURE_POINTS),$(RUNS)/run_$(n).mcap) \
