@@ -119,13 +119,15 @@ def main() -> None:
     J0 = robot.jacob0(q)
     uv_now, z = plant.project(q)
     fast = FeatureJacobian(K, cTb)
+    p1z = np.column_stack([uv_now, np.ones(len(z)), 1.0 / z])
     ref = uv[1].ravel()
     parts = {
         "ETS.eval (public)": lambda: robot.ets.eval(q),
         "ETS.jacob0 (public)": lambda: robot.ets.jacob0(q),
         "fkine (C facade, used)": lambda: robot.fkine(q),
         "jacob0 (C facade, used)": lambda: robot.jacob0(q),
-        "FeatureJacobian (vectorised)": lambda: fast(uv_now, z, J0, T),
+        "FeatureJacobian(uv, z, ...) (vectorised)": lambda: fast(uv_now, z, J0, T),
+        "FeatureJacobian.evaluate (as the loop calls it)": lambda: fast.evaluate(p1z, J0, T),
         "eq. (40)-(44) literal products": lambda: feature_jacobian_literal(
             K, cTb, uv_now, z, J0, T[:3, 3]
         ),

@@ -127,25 +127,24 @@ class FeatureJacobian:
             J0: (6, n) ``jacob0(q)``: end-effector origin velocity and ω, base frame.
             bT_e: (4, 4) end-effector pose (only its origin is used).
         """
-        zp1 = np.empty((len(z), 4))
-        zp1[:, :2] = uv * z[:, None]
-        zp1[:, 2] = z
-        zp1[:, 3] = 1.0
-        return self.evaluate(zp1, uv, z, J0, bT_e)
+        p1z = np.empty((len(z), 4))
+        p1z[:, :2] = uv
+        p1z[:, 2] = 1.0
+        p1z[:, 3] = 1.0 / z
+        return self.evaluate(p1z, J0, bT_e)
 
-    def evaluate(
-        self, zp1: np.ndarray, uv: np.ndarray, z: np.ndarray, J0: np.ndarray, bT_e: np.ndarray
-    ) -> np.ndarray:
-        """As :meth:`__call__`, given ``zp1 = [z_i u_i, z_i v_i, z_i, 1]`` (N, 4) already.
+    def evaluate(self, p1z: np.ndarray, J0: np.ndarray, bT_e: np.ndarray) -> np.ndarray:
+        """As :meth:`__call__`, given ``p1z = [u_i, v_i, 1, 1/z_i]`` (N, 4).
 
-        With the true depths ``zp1`` is the projection ``[K cX_i; 1]`` before the
-        division, which the servo loop has at hand.
+        ``[z_i p_iᵀ, 1] Ψ_r / z_i = p1z_i Ψ_r``. With the true depths ``p1z`` is the
+        projection ``[K cX_i; 1]`` divided by its third row, which the servo loop has
+        at hand.
         """
-        N, n = len(z), J0.shape[1]
+        N, n = len(p1z), J0.shape[1]
         c = self._cTb34 @ bT_e[:, 3]
         self._last3[...] = (c @ self._neg_skR).reshape(3, 3)
-        abg = (zp1 @ (self._C @ J0).reshape(4, 3 * n)).reshape(N, 3, n)
-        J: np.ndarray = (abg[:, :2] - uv[:, :, None] * abg[:, 2:]) / z[:, None, None]
+        abg = (p1z @ (self._C @ J0).reshape(4, 3 * n)).reshape(N, 3, n)
+        J: np.ndarray = abg[:, :2] - p1z[:, :2, None] * abg[:, 2:]
         return J.reshape(2 * N, n)
 
 

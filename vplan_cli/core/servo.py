@@ -206,7 +206,6 @@ def servo(
     jac_model = FeatureJacobian.from_pose(
         plant.K if est.K is None else est.K, plant.bTc if est.bTc is None else est.bTc
     )
-    true_camera = est.K is None and est.bTc is None
     true_depths = est.reference_depths is None and est.depth_factor == 1.0
     ref_depths = est.reference_depths
     depth_factor = float(est.depth_factor)
@@ -241,13 +240,14 @@ def servo(
     t_start = time.perf_counter()
     while True:
         T = fk(q)
-        zp1 = P1 @ (G @ T).T
+        zp1 = P1 @ (G @ T).T  # [z u, z v, z, 1]
         z = zp1[:, 2]
         if not z.min() > 0.0:  # also catches NaN
             reason, detail = "diverged", _behind(z, k)
             k -= 1
             break
-        uv = zp1[:, :2] / zp1[:, 2:3]
+        p1z = zp1 / z[:, None]  # [u, v, 1, 1/z]
+        uv = p1z[:, :2]
         f = uv.reshape(-1)
         if ref < 0:
             ref = nearest_reference(f, refs)
@@ -290,7 +290,7 @@ def servo(
             break
         J0 = jac0(q)
         if true_depths:
-            J = jac_model.evaluate(zp1, uv, z, J0, T) if true_camera else jac_model(uv, z, J0, T)
+            J = jac_model.evaluate(p1z, J0, T)
         else:
             zh = ref_depths[ref] if ref_depths is not None else z * depth_factor
             J = jac_model(uv, zh, J0, T)
