@@ -100,12 +100,17 @@ def render_learning(
     The simulated robot is moved through the learning poses first (every pose must be
     reachable within the joint limits); the joints are kept in capture.json.
 
+    A tag not wholly inside the image, or overlapping another, is a warning on stderr (the
+    images are still written: ``vplan extract`` will then name the missing tags).
+
     Returns:
         Report lines for the user (empty when the scene has no markers and no bag was asked).
 
     Raises:
-        InputError: the scene cannot be rendered (no markers, no sensor size), a pose is
-            unreachable, or a tag is not wholly visible or overlaps another.
+        InputError: ``--bag`` for a scene without markers, no sensor size, ``q_initial``
+            not at the initial pose, a pose out of reach, a tag behind the camera or
+            showing its back.
+        UsageError: ``--bag-storage`` without ``--bag``.
     """
     import numpy as np
 
