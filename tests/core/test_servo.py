@@ -194,3 +194,30 @@ def test_features_behind_the_camera_stop_the_run() -> None:
 def test_settings_problems(field: str, value: float) -> None:
     assert [f for f, _ in ServoSettings(**{field: value}).problems()] == [field]  # type: ignore[arg-type]
     assert DEFAULT.problems() == []
+
+
+def test_a_start_behind_the_camera_is_refused() -> None:
+    from vplan_cli.errors import DegenerateGeometryError
+
+    behind = np.array([[0.0, 0.0, -1.0], [0.1, 0.0, -1.0]])
+    plant = Plant(robot=Slider(), K=PLANT.K, bTc=np.eye(4), model_points=behind)  # type: ignore[arg-type]
+    with pytest.raises(DegenerateGeometryError, match="behind the camera"):
+        servo(plant, np.zeros(3), np.zeros((2, 2, 2)), DEFAULT)
+
+
+def test_long_runs_keep_every_iteration() -> None:
+    """More iterations than the first allocation (4096 rows)."""
+    uv, _ = planned(10)
+    bad = uv.copy()
+    bad[3, 0] += 40.0
+    run = servo(PLANT, Q0, bad, ServoSettings(stall_window=5000))
+    assert run.stop_reason == "stalled" and run.iterations > 5000
+    assert (
+        len(run.q)
+        == len(run.poses)
+        == len(run.features)
+        == len(run.error_norm)
+        == run.iterations + 1
+    )
+    np.testing.assert_allclose(run.poses[-1], PLANT.robot.fkine(run.q[-1]), atol=1e-12)
+    np.testing.assert_allclose(run.features[4096], PLANT.project(run.q[4096])[0].ravel(), atol=1e-9)

@@ -16,9 +16,10 @@ from typing import Literal
 
 import numpy as np
 
-from vplan_cli.core.geometry import invert
+from vplan_cli.core.geometry import invert, project
 from vplan_cli.core.jacobian import FeatureJacobian
 from vplan_cli.core.kinematics import Manipulator
+from vplan_cli.core.simulation import features_in_camera
 
 Inverse = Literal["dls", "pinv"]
 StopReason = Literal["converged", "iteration_cap", "stalled", "diverged"]
@@ -101,10 +102,12 @@ class Plant:
     model_points: np.ndarray
 
     def project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (N, 2) and depths (N,) of the features at joints ``q``."""
-        G = self._projection()
-        zp1 = self._homogeneous_points() @ (G @ self.robot.fkine(q)).T
-        return zp1[:, :2] / zp1[:, 2:3], zp1[:, 2].copy()
+        """Pixels (N, 2) and depths (N,) of the features at joints ``q``.
+
+        Raises:
+            DegenerateGeometryError: a feature is not in front of the camera.
+        """
+        return project(self.K, features_in_camera(self.bTc, self.robot.fkine(q), self.model_points))
 
     def _projection(self) -> np.ndarray:
         G = np.eye(4)
@@ -214,11 +217,12 @@ def servo(
     P1 = plant._homogeneous_points()
     n = robot.n
     cap = settings.max_iterations
-    Q = np.empty((cap + 1, n))
-    T_log = np.empty((cap + 1, 4, 4))
-    F = np.empty((cap + 1, 2 * N))
-    R_idx = np.empty(cap + 1, dtype=np.int64)
-    E = np.empty(cap + 1)
+    rows = min(cap, 4095) + 1  # grown by doubling up to cap + 1
+    Q = np.empty((rows, n))
+    T_log = np.empty((rows, 4, 4))
+    F = np.empty((rows, 2 * N))
+    R_idx = np.empty(rows, dtype=np.int64)
+    E = np.empty(rows)
     fk, jac0 = robot.fkine, robot.jacob0
     gain_dt = settings.gain * settings.step
     D = settings.damping**2 * np.eye(n)
@@ -229,6 +233,7 @@ def servo(
     from scipy.linalg.lapack import dposv
 
     q = np.array(q0, dtype=float)
+    plant.project(q)  # raises when the start is not in front of the camera
     last = S - 1
     ref = -1
     reached = -1
@@ -263,6 +268,9 @@ def servo(
             e = f - refs[ref]
             err = math.sqrt(float(e @ e))
             best, best_at = math.inf, k
+        if k == rows:
+            rows = min(2 * rows, cap + 1)
+            Q, T_log, F, R_idx, E = (_grown(a, rows) for a in (Q, T_log, F, R_idx, E))
         Q[k] = q
         T_log[k] = T
         F[k] = f
@@ -323,6 +331,12 @@ def servo(
         reference_reached=reached,
         wall_time_s=wall,
     )
+
+
+def _grown(a: np.ndarray, rows: int) -> np.ndarray:
+    out = np.empty((rows, *a.shape[1:]), dtype=a.dtype)
+    out[: len(a)] = a
+    return out
 
 
 def _behind(z: np.ndarray, k: int) -> str:
