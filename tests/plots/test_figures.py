@@ -75,6 +75,21 @@ def test_joint_trajectories_and_limits(rng: np.random.Generator) -> None:
     assert "limits (-π, π)" in legend
 
 
+def test_joints_far_past_their_limits_get_a_symlog_axis() -> None:
+    limits = np.tile([-np.pi, np.pi], (2, 1))
+    q = np.array([[0.0, 1.0], [-7500.0, 2.0]])
+    fig = fg.joint_trajectory_figure(np.arange(2), q, ["a", "b"], limits, "run")
+    ax = fig.axes[0]
+    assert ax.get_yscale() == "symlog"
+    assert ax.yaxis.get_transform().linthresh == pytest.approx(np.pi)
+    np.testing.assert_array_equal(_xy(fig, "joint-1")[1], q[:, 0])  # the data are unchanged
+    fig = fg.joint_trajectory_figure(np.arange(2), q / 1000, ["a", "b"], limits, "run")
+    assert fig.axes[0].get_yscale() == "linear"
+    lows, highs = np.array([[-7500.0, 0.0], [-1.0, 0.0]]), np.array([[0.0, 10.0], [1.0, 2.0]])
+    fig = fg.joint_range_comparison_figure(["0", "60"], lows, highs, ["a", "b"], limits)
+    assert fig.axes[0].get_yscale() == "symlog"
+
+
 def test_joint_limits_that_differ_per_joint() -> None:
     limits = np.array([[-1.0, 1.0], [-2.0, 3.0]])
     fig = fg.joint_trajectory_figure(np.arange(2), np.zeros((2, 2)), ["a", "b"], limits, "run")

@@ -48,6 +48,20 @@ def _outside_legend(ax: Any) -> None:
     ax.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
 
 
+def _joint_axis(ax: Any, values: np.ndarray, limits: np.ndarray) -> None:
+    """Symmetric-log joint axis when joints spin far past their limits, linear otherwise.
+
+    Linear within the largest limit, logarithmic beyond it, so that a run spinning to
+    thousands of radians does not flatten the runs that stay within (-pi, pi).
+    """
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    bound = float(np.max(np.abs(limits)))
+    if finite.size and bound > 0 and float(np.max(np.abs(finite))) > 10 * bound:
+        ax.set_yscale("symlog", linthresh=bound)
+        ax.set_ylabel(f"{ax.get_ylabel()}, log beyond ±{bound:.3g}")
+
+
 def _log_axis(ax: Any, values: Sequence[np.ndarray]) -> None:
     """Log scale when every finite value is positive, linear otherwise."""
     finite = [v[np.isfinite(v)] for v in values]
@@ -185,6 +199,7 @@ def joint_trajectory_figure(
             ax.axhline(lims[j, 1], ls=":", color=colours[j], lw=0.8, gid=f"limit-upper-{j + 1}")
     ax.set_xlabel("iteration")
     ax.set_ylabel("joint angle (rad)")
+    _joint_axis(ax, joints, lims)
     ax.grid(True, lw=0.3)
     _outside_legend(ax)
     ax.set_title(title)
@@ -424,6 +439,7 @@ def joint_range_comparison_figure(
         )
     ax.set_xticks(np.arange(J), list(names))
     ax.set_ylabel("joint range over the run (rad)")
+    _joint_axis(ax, np.concatenate([np.ravel(lows), np.ravel(highs)]), lims)
     ax.grid(True, axis="y", lw=0.3)
     _outside_legend(ax)
     ax.set_title("joint ranges per run (dashed: joint limits)")
