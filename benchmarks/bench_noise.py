@@ -19,6 +19,10 @@ Run: .venv/bin/python benchmarks/bench_noise.py [--seeds 20] [--points 60]
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # tiny matrices: threads only contend
+
 import argparse
 import sys
 import time

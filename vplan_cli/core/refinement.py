@@ -37,12 +37,12 @@ from vplan_cli.core.reconstruction import (
     projective_motion,
     virtual_image_point,
 )
-from vplan_cli.errors import DegenerateGeometryError, StageError
+from vplan_cli.errors import DegenerateGeometryError, InputError, StageError
 
 ROTATION_ROLES = ("rotated", "rotated2")
 LEARNING_ROLES = ("initial", "translated", "desired", *ROTATION_ROLES)
 
-MAX_EVALUATIONS = 1000
+MAX_EVALUATIONS = 3000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
@@ -521,8 +521,6 @@ def refine_reconstruction(
         DegenerateGeometryError: the linear solution fits no camera.
         StageError: no convergence within ``max_evaluations``, or a degenerate result.
     """
-    from vplan_cli.errors import InputError
-
     if not np.array_equal(np.asarray(ids), rec.ids):
         msg = "refinement: the ids differ from those of the linear reconstruction"
         raise InputError(msg)
@@ -539,7 +537,7 @@ def refine_reconstruction(
             problem.residuals,
             x0,
             jac=problem.jacobian,
-            method="trf",
+            method="lm",
             x_scale="jac",
             ftol=TOLERANCE,
             xtol=TOLERANCE,
