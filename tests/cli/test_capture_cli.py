@@ -358,3 +358,17 @@ def test_bag_storage_options_are_checked(vplan: Any, tmp_path: Path) -> None:
         result, 1, "--bag-storage: sqlite3 is a ROS2 storage; a *.bag path is a ROS1 bag"
     )
     assert not (tmp_path / "a").exists()
+
+
+def test_tags_out_of_the_image_are_warned_about_then_named_by_extract(
+    vplan: Any, tmp_path: Path
+) -> None:
+    scene = _small_scene()
+    scene["camera"]["width"] = 400  # the right-hand tags leave the sensor
+    path = tmp_path / "narrow.json"
+    path.write_text(json.dumps(scene))
+    result = vplan("simulate", path, "--out", tmp_path / "sim")
+    assert result.code == 0
+    assert "warning: " in result.err and "is not wholly inside the 400x512 image" in result.err
+    result = vplan("extract", tmp_path / "sim" / "capture.json", "--out", tmp_path / "f.json")
+    _one_line_error(result, 1, "lacks ids")
