@@ -221,7 +221,13 @@ def test_figure_set_is_all_or_nothing(tmp_path: Path) -> None:
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
         figs.add("b", fg.reference_error_figure(np.array([1.0]), "run"))
         raise RuntimeError("boom")
-    assert list(out.iterdir()) == []
+    assert not out.exists()  # the directory the set created goes too
+    out.mkdir()
+    (out / "old.png").write_bytes(b"x")
+    with pytest.raises(RuntimeError, match="boom"), fg.FigureSet(out, "png", dpi=30) as figs:
+        figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
+        raise RuntimeError("boom")
+    assert [p.name for p in out.iterdir()] == ["old.png"]
 
 
 def test_figure_set_refuses_a_name_twice_and_unknown_formats(tmp_path: Path) -> None:
@@ -231,6 +237,6 @@ def test_figure_set_refuses_a_name_twice_and_unknown_formats(tmp_path: Path) -> 
     ):
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
-    assert list(tmp_path.iterdir()) == []
+    assert list(tmp_path.iterdir()) == []  # existed before: kept, and empty
     with pytest.raises(ValueError, match="unknown figure format 'jpg'"):
         fg.FigureSet(tmp_path, "jpg")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import ExitStack
+from contextlib import ExitStack, suppress
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -485,8 +485,10 @@ class FigureSet:
         self.dpi = dpi
         self.paths: list[Path] = []
         self._stack = ExitStack()
+        self._created = False
 
     def __enter__(self) -> FigureSet:
+        self._created = not self.directory.exists()
         self._stack.__enter__()
         return self
 
@@ -496,10 +498,16 @@ class FigureSet:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> bool:
+        failed = exc_type is not None
         try:
             return bool(self._stack.__exit__(exc_type, exc, tb))
         except OSError as err:
+            failed = True
             raise StageError(f"cannot write figures: {err.strerror}", self.directory) from None
+        finally:
+            if failed and self._created and self.directory.is_dir():
+                with suppress(OSError):
+                    self.directory.rmdir()  # only when empty: what this set created, no more
 
     def target(self, name: str) -> Path:
         """The path a figure called ``name`` is written to: ``DIR/<name>.<format>``."""
