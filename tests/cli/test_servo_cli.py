@@ -205,3 +205,13 @@ def test_missing_trajectory(tmp_path: Path, vplan) -> None:  # type: ignore[no-u
     out = tmp_path / "run.mcap"
     res = vplan("servo", tmp_path / "nope.csv", "--scene", PAPER_SCENE, "--out", out)
     _clean_failure(res, 1, str(tmp_path / "nope.csv"), [out], "no such file")
+
+
+def test_refuses_to_replace_a_directory_that_is_not_a_bag(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+    victim = tmp_path / "results"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("precious")
+    summary = tmp_path / "s.json"
+    res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", victim, "--summary", summary)
+    _clean_failure(res, 1, str(victim), [summary], "not a ROS2 bag directory")
+    assert (victim / "keep.txt").read_text() == "precious"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -15,10 +16,11 @@ from vplan_cli.errors import InputError, UsageError, about
 if TYPE_CHECKING:
     import numpy as np
 
-    from vplan_cli.core.servo import Estimate, ServoRun, ServoSettings
+    from vplan_cli.core.servo import Estimate, Plant, ServoRun, ServoSettings
     from vplan_cli.io.runlog import RunRecord
     from vplan_cli.io.scene import Scene
     from vplan_cli.io.summary import EstimateReport, Summary
+    from vplan_cli.io.trajectory import Trajectory
 
 EXIT_NOT_CONVERGED = 3
 """CONTRACT.md: the run ended without converging; log and summary are written."""
@@ -157,7 +159,6 @@ def servo(
     Exit 0 when converged, 3 when the run ended without converging (log and summary
     are written either way).
     """
-    import numpy as np
 
     from vplan_cli.core.servo import ServoSettings
 
@@ -188,14 +189,57 @@ def servo(
     if summary is not None and summary.resolve() == out.resolve():
         raise UsageError("must differ from --out", "--summary")
 
-    from vplan_cli.core.geometry import project, rotation_angle
+    from vplan_cli.core.servo import servo as run_servo
+    from vplan_cli.io.files import write_model
+    from vplan_cli.io.runlog import check_log_target
+
+    check_log_target(out)
+    setup = _load(trajectory, scene, start_tolerance)
+    estimate, estimate_report = None, None
+    if jacobian is JacobianChoice.estimated:
+        estimate, estimate_report = _estimate(
+            setup,
+            intrinsics_error,
+            camera_rotation_error,
+            camera_translation_error,
+            depth or DepthChoice.planned,
+            depth_error,
+        )
+    run = run_servo(setup.plant, setup.q0, setup.traj.uv, settings, estimate)
+    report = _summarise(setup, run, settings, jacobian, estimate_report, out)
+    refs = setup.traj.uv.reshape(len(setup.traj.uv), -1)
+    _write_log(out, _record(run, refs, settings))
+    if summary is not None:
+        write_model(summary, report)
+    _report(report, out, summary)
+    if not run.converged:
+        raise typer.Exit(EXIT_NOT_CONVERGED)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """The checked inputs of a run."""
+
+    trajectory: Path
+    scene: Path
+    scn: Scene
+    traj: Trajectory
+    plant: Plant
+    q0: np.ndarray
+    start_offset_px: float
+    desired_offset_px: float
+
+
+def _load(trajectory: Path, scene: Path, start_tolerance: float) -> _Setup:
+    """Read the scene and trajectory; check that they belong together."""
+    import numpy as np
+
+    from vplan_cli.core.geometry import project
     from vplan_cli.core.kinematics import manipulator
     from vplan_cli.core.servo import Plant
-    from vplan_cli.core.servo import servo as run_servo
     from vplan_cli.core.simulation import features_in_camera
-    from vplan_cli.io.files import read_model, write_model
+    from vplan_cli.io.files import read_model
     from vplan_cli.io.scene import Scene
-    from vplan_cli.io.summary import ControllerReport, Summary
     from vplan_cli.io.trajectory import read_trajectory
 
     scn = read_model(scene, Scene)
@@ -211,14 +255,13 @@ def servo(
             f"scene {scene} (missing {missing}, extra {extra})"
         )
         raise InputError(msg, trajectory)
-
     with about(scene):
         try:
             robot = manipulator(scn.robot.model, scn.robot.remove_pedestal)
         except ValueError as err:
             raise InputError(str(err)) from None
         by_id = {f.id: f.position for f in scn.features}
-        points = np.array([by_id[int(i)] for i in traj.ids], dtype=float)
+        points = np.array([by_id[int(i)] for i in traj.ids], dtype=float)  # id order
         K = np.asarray(scn.camera.K, dtype=float)
         bTc = scn.camera.pose.matrix()
         plant = Plant(robot=robot, K=K, bTc=bTc, model_points=points)
@@ -236,8 +279,8 @@ def servo(
     desired_offset = float(np.linalg.norm(traj.uv[-1] - uv1, axis=1).max())
     if desired_offset > start_tolerance:
         _warn(
-            f"{trajectory}: last step is {desired_offset:.3g} px from the desired image of "
-            f"{scene}: the servo regulates to the trajectory's"
+            f"{trajectory}: the last step is {desired_offset:.3g} px from the desired image of "
+            f"{scene}; the servo regulates to the last step"
         )
     start_pose_error = float(
         np.linalg.norm(robot.fkine(q0)[:3, 3] - scn.initial_pose.matrix()[:3, 3])
@@ -246,40 +289,37 @@ def servo(
         _warn(
             f"{scene}: fkine(robot.q_initial) is {start_pose_error * 1e3:.3g} mm from initial_pose"
         )
+    return _Setup(trajectory, scene, scn, traj, plant, q0, start_offset, desired_offset)
 
-    estimate, estimate_report = None, None
-    if jacobian is JacobianChoice.estimated:
-        estimate, estimate_report = _estimate(
-            scn,
-            traj.depths,
-            traj.uv.shape[:2],
-            robot.fkine(q0),
-            trajectory,
-            intrinsics_error,
-            camera_rotation_error,
-            camera_translation_error,
-            depth or DepthChoice.planned,
-            depth_error,
-        )
 
-    run = run_servo(plant, q0, traj.uv, settings, estimate)
+def _summarise(
+    setup: _Setup,
+    run: ServoRun,
+    settings: ServoSettings,
+    jacobian: JacobianChoice,
+    estimate_report: EstimateReport | None,
+    out: Path,
+) -> Summary:
+    """The summary of a run: errors against the scene's desired pose, joint ranges."""
+    import numpy as np
 
-    limits = scn.robot.limits()
+    from vplan_cli.core.geometry import rotation_angle
+    from vplan_cli.io.summary import ControllerReport, Summary
+
+    assert setup.scn.robot is not None
+    limits = setup.scn.robot.limits()
     qmin, qmax = run.q.min(axis=0), run.q.max(axis=0)
-    bT1 = scn.desired_pose.matrix()
+    bT1 = setup.scn.desired_pose.matrix()
     T_end = run.poses[-1]
-    f_err = float(np.linalg.norm(run.features[-1] - traj.uv[-1].reshape(-1)))
-    pos_err = float(np.linalg.norm(T_end[:3, 3] - bT1[:3, 3]))
-    rot_err = rotation_angle(T_end[:3, :3].T @ bT1[:3, :3])
-    report = Summary(
+    return Summary(
         converged=run.converged,
         iterations=run.iterations,
         stop_reason=run.stop_reason,
         stop_detail=run.stop_detail,
-        final_feature_error_px=f_err,
-        final_position_error_m=pos_err,
-        final_rotation_error_rad=rot_err,
-        reference_count=len(traj.sigmas),
+        final_feature_error_px=float(np.linalg.norm(run.features[-1] - setup.traj.uv[-1].ravel())),
+        final_position_error_m=float(np.linalg.norm(T_end[:3, 3] - bT1[:3, 3])),
+        final_rotation_error_rad=rotation_angle(T_end[:3, :3].T @ bT1[:3, :3]),
+        reference_count=len(setup.traj.sigmas),
         reference_reached=run.reference_reached,
         reference_at_stop=int(run.reference_index[-1]),
         final_reference_error_px=float(run.error_norm[-1]),
@@ -288,8 +328,8 @@ def servo(
         joint_limits=limits.tolist(),
         joints_within_limits=bool(np.all(qmin > limits[:, 0]) and np.all(qmax < limits[:, 1])),
         joints_within_pi=bool(np.all(qmin > -math.pi) and np.all(qmax < math.pi)),
-        start_image_offset_px=start_offset,
-        desired_image_offset_px=desired_offset,
+        start_image_offset_px=setup.start_offset_px,
+        desired_image_offset_px=setup.desired_offset_px,
         wall_time_s=run.wall_time_s,
         time_per_iteration_us=run.wall_time_s / max(run.iterations, 1) * 1e6,
         simulated_time_s=float(run.time[-1]),
@@ -307,17 +347,10 @@ def servo(
             stall_ratio=settings.stall_ratio,
         ),
         estimate=estimate_report,
-        trajectory=str(trajectory),
-        scene=str(scene),
+        trajectory=str(setup.trajectory),
+        scene=str(setup.scene),
         log=str(out),
     )
-    record = _record(run, traj.uv.reshape(len(traj.uv), -1), settings)
-    _write_log(out, record)
-    if summary is not None:
-        write_model(summary, report)
-    _report(report, out, summary)
-    if not run.converged:
-        raise typer.Exit(EXIT_NOT_CONVERGED)
 
 
 def _check_estimate_options(
@@ -348,11 +381,7 @@ def _check_estimate_options(
 
 
 def _estimate(
-    scn: Scene,
-    planned_depths: np.ndarray | None,
-    shape: tuple[int, int],
-    bT0: np.ndarray,
-    trajectory: Path,
+    setup: _Setup,
     intrinsics_error: float,
     rotation_deg: float,
     translation_m: float,
@@ -367,8 +396,11 @@ def _estimate(
     from vplan_cli.core.servo import Estimate
     from vplan_cli.io.summary import EstimateReport
 
-    K_hat = perturbed_intrinsics(np.asarray(scn.camera.K, dtype=float), intrinsics_error)
-    bTc_hat = perturbed_pose(scn.camera.pose.matrix(), math.radians(rotation_deg), translation_m)
+    K_hat = perturbed_intrinsics(setup.plant.K, intrinsics_error)
+    bTc_hat = perturbed_pose(setup.plant.bTc, math.radians(rotation_deg), translation_m)
+    bT0 = setup.plant.robot.fkine(setup.q0)
+    planned_depths = setup.traj.depths
+    trajectory = setup.trajectory
     factor = 1.0 + depth_error
     scale = None
     ref_depths = None
@@ -387,7 +419,7 @@ def _estimate(
                 raise InputError("depth: must be > 0 for --depth planned", trajectory)
             ref_depths = planned_depths * (scale * factor)
         else:
-            ref_depths = np.full(shape, scale * factor)
+            ref_depths = np.full(setup.traj.uv.shape[:2], scale * factor)
     estimate = Estimate(K=K_hat, bTc=bTc_hat, reference_depths=ref_depths, depth_factor=factor)
     return estimate, EstimateReport(
         intrinsics_error=intrinsics_error,

@@ -126,6 +126,20 @@ def _quaternions(poses: np.ndarray) -> np.ndarray:
     return np.asarray(Rotation.from_matrix(poses[:, :3, :3]).as_quat())  # x, y, z, w
 
 
+def check_log_target(path: Path) -> None:
+    """Refuse a log path that would replace something that is not a bag.
+
+    Raises:
+        InputError: ``path`` is an existing directory where a file bag is asked for, or
+            an existing directory that is not a ROS2 bag.
+    """
+    if path.is_dir():
+        if bag_kind(path) != "ros2-dir":
+            raise InputError("is a directory, expected a bag file name", path)
+        if not (path / "metadata.yaml").is_file():
+            raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
+
+
 def write_run_log(
     path: Path, record: RunRecord, progress: Callable[[int, int], None] | None = None
 ) -> None:
@@ -141,12 +155,8 @@ def write_run_log(
             existing directory where a file bag is asked for.
         StageError: the bag cannot be written.
     """
+    check_log_target(path)
     kind = bag_kind(path)
-    if path.is_dir():
-        if kind != "ros2-dir":
-            raise InputError("is a directory, expected a bag file name", path)
-        if not (path / "metadata.yaml").is_file():
-            raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
     try:
         with atomic_path(path) as tmp:
             if kind == "ros1" or kind == "ros2-dir":
