@@ -135,13 +135,20 @@ def fit_poses(
     K_inv = np.linalg.inv(K)
     x = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ K_inv.T
     x = x[..., :2] / x[..., 2:]
+    scale = 1e3  # SQPnP wants spread-out points: pixels of an ideal camera f = 1000
+    camera = np.diag([scale, scale, 1.0])
     params = np.zeros((len(uv), 6))
-    for b, xb in enumerate(x):
-        ok, rvec, tvec = cv2.solvePnP(model, xb, np.eye(3), None, flags=cv2.SOLVEPNP_SQPNP)
-        if ok:
-            params[b] = np.r_[rvec.ravel(), tvec.ravel()]
-        else:
-            params[b, 5] = 1.0
+    previous = np.r_[np.zeros(5), 1.0]
+    for b, xb in enumerate(x * scale):
+        params[b] = previous
+        for flags in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
+            try:
+                ok, rvec, tvec = cv2.solvePnP(model, xb, camera, None, flags=flags)
+            except cv2.error:
+                continue
+            if ok:
+                params[b] = previous = np.r_[rvec.ravel(), tvec.ravel()]
+                break
 
     def residual(p: np.ndarray) -> np.ndarray:
         R = Rotation.from_rotvec(p[:, :3]).as_matrix()
