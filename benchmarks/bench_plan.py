@@ -15,7 +15,7 @@ import numpy as np
 
 from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.simulation import learning_poses, simulate_images
+from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene, learning_motions
 
@@ -36,12 +36,7 @@ def main() -> None:
     uv = simulate_images(
         np.asarray(scene.camera.K), scene.camera.pose.matrix(), poses, scene.model_points()
     )
-    images = {
-        r: {
-            int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), pts, strict=True)
-        }
-        for r, pts in uv.items()
-    }
+    images = as_point_maps(scene.feature_ids(), uv)
     sigmas = sigmas_for(80)
 
     print("in-process, paper scene, 8 features, 80 intermediate points (82 steps)")

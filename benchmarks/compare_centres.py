@@ -16,9 +16,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.scenes import fit_pose
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, reconstruct
-from vplan_cli.core.simulation import learning_poses, simulate_images
+from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene, learning_motions
 
@@ -32,10 +32,7 @@ def main() -> None:
         scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
     )
     uv = simulate_images(K, bTc, poses, scene.model_points())
-    images = {
-        r: {int(i): (float(a), float(b)) for i, (a, b) in zip(scene.feature_ids(), p, strict=True)}
-        for r, p in uv.items()
-    }
+    images = as_point_maps(scene.feature_ids(), uv)
     model = scene.model_points()
     sigmas = sigmas_for(60)
     print(
@@ -47,16 +44,7 @@ def main() -> None:
     )
     for center in CENTERS:
         rec = reconstruct(images, center)
-        planned = plan_image_trajectory(
-            rec.G01,
-            rec.g0,
-            rec.g01,
-            rec.initial_points,
-            rec.initial_depths,
-            sigmas,
-            rec.normalisation,
-            rec.desired_points,
-        )
+        planned = plan_reconstruction(rec, sigmas)
         origins = np.array([(bTc @ fit_pose(K, model, p[:, :2]).cTe)[:3, 3] for p in planned])
         a, b = origins[0], origins[-1]
         d = (b - a) / np.linalg.norm(b - a)

@@ -14,7 +14,12 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import invert, transform
-from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
+from vplan_cli.core.simulation import (
+    LearningMotions,
+    as_point_maps,
+    learning_poses,
+    simulate_images,
+)
 
 
 @dataclass(frozen=True)
@@ -36,13 +41,7 @@ class TrueScene:
         self, roles: tuple[str, ...] | None = None
     ) -> dict[str, dict[int, tuple[float, float]]]:
         roles = roles or tuple(self.images)
-        return {
-            r: {
-                int(i): (float(u), float(v))
-                for i, (u, v) in zip(self.ids, self.images[r], strict=True)
-            }
-            for r in roles
-        }
+        return as_point_maps(self.ids, {r: self.images[r] for r in roles})
 
     def camera_points(self, cTe: np.ndarray) -> np.ndarray:
         return self.model @ cTe[:3, :3].T + cTe[:3, 3]

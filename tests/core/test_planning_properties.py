@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings
 
 from tests.scenes import TrueScene, fit_pose, rotation_angle_between, true_scenes
 from vplan_cli.core.geometry import rotation_angle
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
 
 SETTINGS = settings(
@@ -22,16 +22,7 @@ RIGID_TOL_PX = 1e-6
 def _plan(scene: TrueScene, center: Center, points: int) -> tuple[np.ndarray, np.ndarray]:
     rec = reconstruct(scene.image_dicts(), center)
     sigmas = sigmas_for(points)
-    planned = plan_image_trajectory(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas,
-        rec.normalisation,
-        rec.desired_points,
-    )
+    planned = plan_reconstruction(rec, sigmas)
     return sigmas, planned
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from vplan_cli.core.geometry import dehomogenise, homogeneous
+from vplan_cli.core.reconstruction import ProjectiveReconstruction
 from vplan_cli.errors import DegenerateGeometryError
 
 MAX_ANGLE_RAD = np.pi - 1e-6
@@ -92,3 +93,17 @@ def plan_image_trajectory(
         out = out[:-1]
         out[..., :2] += sigmas[:, None, None] * (desired_points - dehomogenise(w[-1]))
     return np.asarray(out)
+
+
+def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np.ndarray:
+    """:func:`plan_image_trajectory` of a reconstruction, ending on its observed desired image."""
+    return plan_image_trajectory(
+        rec.G01,
+        rec.g0,
+        rec.g01,
+        rec.initial_points,
+        rec.initial_depths,
+        sigmas,
+        rec.normalisation,
+        rec.desired_points,
+    )

@@ -60,3 +60,13 @@ def simulate_images(
             uv = uv + rng.normal(0.0, noise_px, uv.shape)
         images[role] = uv
     return images
+
+
+def as_point_maps(
+    ids: np.ndarray, images: dict[str, np.ndarray]
+) -> dict[str, dict[int, tuple[float, float]]]:
+    """Per role, a map id -> (u, v): the form :func:`reconstruct` takes."""
+    return {
+        role: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)}
+        for role, uv in images.items()
+    }

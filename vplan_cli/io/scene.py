@@ -56,7 +56,8 @@ class AxisAngle(Model):
     def rotvec(self) -> np.ndarray:
         """The rotation vector (rad)."""
         a = np.asarray(self.axis, dtype=float)
-        return a / np.linalg.norm(a) * math.radians(self.angle_deg)
+        rotvec: np.ndarray = a / np.linalg.norm(a) * math.radians(self.angle_deg)
+        return rotvec
 
 
 class Learning(Model):
