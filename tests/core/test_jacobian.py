@@ -165,3 +165,14 @@ def test_perturbations() -> None:
     assert abs(rotation_angle(T[:3, :3].T @ bTc[:3, :3]) - np.radians(10.0)) < 1e-12
     np.testing.assert_allclose(T[:3, 3] - bTc[:3, 3], 0.2 * POSE_ERROR_AXIS, atol=1e-15)
     np.testing.assert_allclose(invert(perturbed_pose(bTc, 0.0, 0.0)), invert(bTc), atol=1e-15)
+
+
+def test_eq36_needs_the_base_origin_twist_not_jacob0() -> None:
+    """``jacob0`` gives the end-effector origin velocity; eq. (36) transforms the twist at
+    the base origin. Fed straight in, the chain is far off (``spatial_jacobian`` fixes it)."""
+    for q in (ROBOT.qr, Q_DESIRED):
+        uv, z = pixels(q)
+        naive = image_jacobian(K, uv, z) @ twist_transform(invert(bTc)) @ ROBOT.jacob0(q)
+        J, J_fd = chain(q)
+        assert relative_error(naive, J_fd) > 0.5
+        assert relative_error(J, J_fd) <= 1e-6
