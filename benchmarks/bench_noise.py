@@ -233,13 +233,12 @@ def run(truth: Truth, sigma: float, seeds: int, points: int) -> dict[tuple[str, 
         for center in CENTERS:
             lin, ref = tallies[center, "linear"], tallies[center, "refined"]
             lin.runs += 1
-            ref.runs += 1
             try:
                 rec = reconstruct(images, center)
             except VplanError:
                 lin.failures += 1
-                ref.failures += 1
                 continue
+            ref.runs += 1  # the refinement is tried on every linear reconstruction
             for method, tally in (("linear", lin), ("refined", ref)):
                 try:
                     if method == "refined":
@@ -291,8 +290,9 @@ def main() -> None:
                 )
             print(f"  ({time.perf_counter() - start:.1f} s)", file=sys.stderr)
     print(
-        "columns per method: ok/runs  median_px  p90_px  final_EE_mm  path_dev_mm "
-        "(a failed run: the linear step or the refinement refused the data)"
+        "columns per method: ok/runs  median_px  p90_px  final_EE_mm  path_dev_mm; linear ok/runs: "
+        "seeds where the linear reconstruction and plan succeeded (it refuses data it cannot fit); "
+        "refined ok/runs: refinements that converged, of the linear reconstructions"
     )
 
 
