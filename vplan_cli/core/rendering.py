@@ -80,7 +80,7 @@ def tag_frame(centre: np.ndarray, normal: np.ndarray, up: np.ndarray) -> np.ndar
     n = n / np.linalg.norm(n)
     u = np.asarray(up, dtype=float)
     u = u - (u @ n) * n
-    if np.linalg.norm(u) < 1e-6 * max(1.0, float(np.linalg.norm(up))):
+    if np.linalg.norm(u) < 1e-3 * float(np.linalg.norm(up)):
         raise InputError("tag up direction must not be parallel to its normal")
     u = u / np.linalg.norm(u)
     r = np.cross(u, n)

@@ -124,7 +124,7 @@ class Tag(Model):
             msg = "normal must be non-zero"
             raise ValueError(msg)
         cross, scale = float(np.linalg.norm(np.cross(n, u))), float(np.linalg.norm(n))
-        if cross <= 1e-6 * scale * max(float(np.linalg.norm(u)), 1e-12):
+        if cross <= 1e-3 * scale * max(float(np.linalg.norm(u)), 1e-12):
             msg = "up must not be zero or parallel to normal"
             raise ValueError(msg)
         return self
