@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests.cli.conftest import PAPER_SCENE
-from vplan_cli.io.runlog import read_run_log
+from vplan_cli.io.runlog_reader import read_run_log
 
 
 @pytest.fixture(scope="module")
@@ -69,12 +69,12 @@ def test_sixty_points_converge(tmp_path: Path, plans, vplan) -> None:  # type: i
     assert s["wall_time_s"] > 0 and s["controller"]["inverse"] == "dls"
     log = read_run_log(bag)
     assert len(log.features.values) == s["iterations"] + 1
-    np.testing.assert_allclose(log.joint_states.values.min(axis=0), s["joint_min"])
-    np.testing.assert_allclose(log.joint_states.values.max(axis=0), s["joint_max"])
+    np.testing.assert_allclose(log.joints.values.min(axis=0), s["joint_min"])
+    np.testing.assert_allclose(log.joints.values.max(axis=0), s["joint_max"])
     assert np.linalg.norm(log.features.values[-1] - log.reference.values[-1]) == pytest.approx(
         s["final_feature_error_px"]
     )
-    np.testing.assert_allclose(np.diff(log.joint_states.stamps_ns), 10_000_000)
+    np.testing.assert_allclose(np.diff(log.joints.stamps), 10_000_000)
 
 
 def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
@@ -113,7 +113,7 @@ def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan
     s = json.loads(summary.read_text())
     assert not s["converged"] and s["iterations"] == 40 and s["stop_reason"] == "iteration_cap"
     assert "iteration cap 40" in s["stop_detail"] and "stopped: iteration cap 40" in res.out
-    assert len(read_run_log(bag).joint_states.values) == 41
+    assert len(read_run_log(bag).joints.values) == 41
 
 
 def test_estimated_jacobian(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]

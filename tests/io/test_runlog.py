@@ -9,7 +9,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.errors import InputError
-from vplan_cli.io.runlog import TOPICS, RunRecord, bag_kind, read_run_log, write_run_log
+from vplan_cli.io.runlog import TOPICS, RunRecord, bag_kind, write_run_log
+from vplan_cli.io.runlog_reader import read_run_log
 
 NAMES = ("run.bag", "run.mcap", "run_dir")
 
@@ -38,19 +39,19 @@ def test_round_trip(tmp_path: Path, name: str) -> None:
     path = tmp_path / name
     write_run_log(path, rec)
     log = read_run_log(path)
-    assert log.joint_names == rec.joint_names
-    for topic in (log.joint_states, log.ee_pose, log.features, log.error_norm):
-        np.testing.assert_array_equal(topic.stamps_ns, rec.stamps_ns)
-    np.testing.assert_array_equal(log.joint_states.values, rec.q)
+    assert list(log.joint_names) == rec.joint_names
+    for topic in (log.joints, log.ee_pose, log.features, log.error_norm):
+        np.testing.assert_array_equal(topic.stamps, rec.stamps_ns)
+    np.testing.assert_array_equal(log.joints.values, rec.q)
     np.testing.assert_array_equal(log.joint_velocities.values, rec.dq)
     np.testing.assert_array_equal(log.features.values, rec.features)
-    np.testing.assert_array_equal(log.error_norm.values, rec.error_norm)
+    np.testing.assert_array_equal(log.error_norm.values[:, 0], rec.error_norm)
     np.testing.assert_array_equal(log.ee_pose.values[:, :3], rec.poses[:, :3, 3])
     R = Rotation.from_quat(log.ee_pose.values[:, 3:]).as_matrix()
     np.testing.assert_allclose(R, rec.poses[:, :3, :3], atol=1e-12)
     # the reference is published at the start and at every switch, stamped then
     switches = np.flatnonzero(np.diff(rec.reference_index, prepend=-1))
-    np.testing.assert_array_equal(log.reference.stamps_ns, rec.stamps_ns[switches])
+    np.testing.assert_array_equal(log.reference.stamps, rec.stamps_ns[switches])
     np.testing.assert_array_equal(
         log.reference.values, rec.references[rec.reference_index[switches]]
     )
@@ -86,19 +87,6 @@ def test_mcap_library_reads_the_file(tmp_path: Path) -> None:
     assert counts["/vplan/reference"] == len(np.unique(rec.reference_index))
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_the_figures_reader_reads_it(tmp_path: Path, name: str) -> None:
-    """The other reader of the same contract topics (vplan figures)."""
-    from vplan_cli.io.runlog_reader import read_run_log as read_for_figures
-
-    rec = record()
-    write_run_log(tmp_path / name, rec)
-    log = read_for_figures(tmp_path / name)
-    np.testing.assert_array_equal(log.joints.values, rec.q)
-    np.testing.assert_array_equal(log.features.values, rec.features)
-    assert len(log.reference) == len(np.unique(rec.reference_index))
-
-
 def test_refuses_to_replace_a_directory_that_is_not_a_bag(tmp_path: Path) -> None:
     victim = tmp_path / "data"
     victim.mkdir()
@@ -115,9 +103,7 @@ def test_replaces_an_earlier_log(tmp_path: Path) -> None:
     for name in NAMES:
         write_run_log(tmp_path / name, record(seed=1))
         write_run_log(tmp_path / name, record(seed=2))
-        np.testing.assert_array_equal(
-            read_run_log(tmp_path / name).joint_states.values, record(seed=2).q
-        )
+        np.testing.assert_array_equal(read_run_log(tmp_path / name).joints.values, record(seed=2).q)
 
 
 def test_failed_write_leaves_nothing(tmp_path: Path) -> None:
@@ -153,6 +139,6 @@ def test_reader_errors(tmp_path: Path) -> None:
         )
     with pytest.raises(
         InputError,
-        match=r"no topic '/vplan/joint_states' in bag \(topics: /chatter \(std_msgs/msg/Float64\)\)",
+        match=r"no topic '/vplan/joint_states'.* in bag; topics in bag: /chatter \(std_msgs/msg/Float64\)",
     ):
         read_run_log(other)

@@ -1,4 +1,4 @@
-"""The bag log of a servo run (CONTRACT.md): writer, and a reader back into arrays.
+"""The bag log of a servo run (CONTRACT.md): the writer (``runlog_reader`` reads it back).
 
 The kind of bag follows the output name: ``*.bag`` a ROS1 bag; ``*.mcap`` a bare ROS2
 mcap file (the storage file of a rosbag2 bag, readable by rosbags and by the ``mcap``
@@ -29,19 +29,16 @@ import numpy as np
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.files import atomic_path
+from vplan_cli.io.runlog_reader import (
+    EE_POSE,
+    ERROR_NORM,
+    FEATURES,
+    JOINT_STATES,
+    REFERENCE,
+    RUN_TOPICS,
+)
 
-JOINT_STATES = "/vplan/joint_states"
-EE_POSE = "/vplan/ee_pose"
-FEATURES = "/vplan/features"
-REFERENCE = "/vplan/reference"
-ERROR_NORM = "/vplan/error_norm"
-TOPICS: dict[str, str] = {
-    JOINT_STATES: "sensor_msgs/msg/JointState",
-    EE_POSE: "geometry_msgs/msg/PoseStamped",
-    FEATURES: "std_msgs/msg/Float64MultiArray",
-    REFERENCE: "std_msgs/msg/Float64MultiArray",
-    ERROR_NORM: "std_msgs/msg/Float64",
-}
+TOPICS = RUN_TOPICS
 BASE_FRAME = "base"
 
 BagKind = Literal["ros1", "mcap-file", "ros2-dir"]
@@ -81,37 +78,6 @@ class RunRecord:
     reference_index: np.ndarray
     references: np.ndarray
     error_norm: np.ndarray
-
-
-@dataclass(frozen=True)
-class TopicArrays:
-    """The messages of one topic read back: ``values[k]`` stamped ``stamps_ns[k]``."""
-
-    stamps_ns: np.ndarray
-    values: np.ndarray
-
-
-@dataclass(frozen=True)
-class RunLog:
-    """A servo log read back, one :class:`TopicArrays` per topic.
-
-    Attributes:
-        joint_names: from the first JointState message.
-        joint_states: values (M, n) positions, rad.
-        joint_velocities: values (M, n), rad/s (empty columns when not logged).
-        ee_pose: values (M, 7) ``x, y, z, qx, qy, qz, qw``.
-        features: values (M, 2N).
-        reference: values (R, 2N), one per published reference.
-        error_norm: values (M,).
-    """
-
-    joint_names: list[str]
-    joint_states: TopicArrays
-    joint_velocities: TopicArrays
-    ee_pose: TopicArrays
-    features: TopicArrays
-    reference: TopicArrays
-    error_norm: TopicArrays
 
 
 def _typestore(kind: BagKind) -> Any:
@@ -261,96 +227,3 @@ def _write(
                 writer.write(conns[topic], ns, serialize(msg, TOPICS[topic]))
             if progress is not None and (k % 500 == 0 or k == M - 1):
                 progress(k + 1, M)
-
-
-def read_run_log(path: Path) -> RunLog:
-    """Read a servo log written by :func:`write_run_log` (or any bag with its topics).
-
-    Stamps are the record times (ns), equal to the header stamps in logs written here.
-
-    Raises:
-        InputError: naming ``path``: missing, not a bag, or a contract topic absent (the
-            message lists the topics that exist).
-    """
-    if not path.exists():
-        raise InputError("no such file or directory", path)
-    rows: dict[str, list[tuple[int, Any]]] = {topic: [] for topic in TOPICS}
-    try:
-        if path.is_file() and path.suffix == ".mcap":
-            from rosbags.rosbag2 import Reader as Reader2
-
-            store = _typestore("mcap-file")
-            with Reader2(path) as reader2:
-                found = {c.topic: c.msgtype for c in reader2.connections}
-                _check_topics(path, found)
-                conns = [c for c in reader2.connections if c.topic in TOPICS]
-                for conn, ns, raw in reader2.messages(connections=conns):
-                    rows[conn.topic].append((ns, store.deserialize_cdr(raw, conn.msgtype)))
-        else:
-            from rosbags.highlevel import AnyReader
-
-            kind: BagKind = "ros1" if path.suffix == ".bag" and path.is_file() else "ros2-dir"
-            with AnyReader([path], default_typestore=_typestore(kind)) as reader:
-                found = {c.topic: c.msgtype for c in reader.connections}
-                _check_topics(path, found)
-                conns = [c for c in reader.connections if c.topic in TOPICS]
-                for conn, ns, raw in reader.messages(connections=conns):
-                    rows[conn.topic].append((ns, reader.deserialize(raw, conn.msgtype)))
-    except _read_failures() as err:
-        raise InputError(f"cannot read bag: {err}", path) from None
-
-    def arrays(topic: str, value: Callable[[Any], Any]) -> TopicArrays:
-        got = sorted(rows[topic], key=lambda r: r[0])
-        stamps = np.array([ns for ns, _ in got], dtype=np.int64)
-        return TopicArrays(stamps, np.array([value(m) for _, m in got], dtype=float))
-
-    def pose7(m: Any) -> list[float]:
-        p, o = m.pose.position, m.pose.orientation
-        return [p.x, p.y, p.z, o.x, o.y, o.z, o.w]
-
-    js = rows[JOINT_STATES]
-    return RunLog(
-        joint_names=list(js[0][1].name) if js else [],
-        joint_states=arrays(JOINT_STATES, lambda m: m.position),
-        joint_velocities=arrays(JOINT_STATES, lambda m: m.velocity),
-        ee_pose=arrays(EE_POSE, pose7),
-        features=arrays(FEATURES, lambda m: m.data),
-        reference=arrays(REFERENCE, lambda m: m.data),
-        error_norm=arrays(ERROR_NORM, lambda m: m.data),
-    )
-
-
-def _read_failures() -> tuple[type[BaseException], ...]:
-    """What rosbags raises for a file that is not a (complete) bag."""
-    import struct
-
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
-    from rosbags.typesys import TypesysError
-
-    return (
-        AnyReaderError,
-        Reader1Error,
-        Reader2Error,
-        SerdeError,
-        TypesysError,
-        OSError,
-        ValueError,
-        KeyError,
-        IndexError,
-        AssertionError,
-        struct.error,
-        EOFError,
-    )
-
-
-def _check_topics(path: Path, found: dict[str, str]) -> None:
-    for topic, msgtype in TOPICS.items():
-        if topic not in found:
-            have = ", ".join(f"{t} ({m})" for t, m in sorted(found.items())) or "none"
-            raise InputError(f"no topic '{topic}' in bag (topics: {have})", path)
-        if found[topic] != msgtype:
-            msg = f"topic '{topic}' has type {found[topic]}, expected {msgtype}"
-            raise InputError(msg, path)

@@ -64,6 +64,7 @@ class RunLog:
         start_ns: the earliest record time of the bag.
         joint_names: names of the joints, from the first JointState message.
         joints: (M, J) joint positions, rad.
+        joint_velocities: (M, J) joint velocities, rad/s ((M, 0) when not logged).
         ee_pose: (M, 7) end-effector pose ``x, y, z, qx, qy, qz, qw`` in the base frame.
         features: (M, 2N) current image features ``u0, v0, u1, v1, ...`` (id order).
         reference: (R, 2N) the reference being regulated, as published.
@@ -74,6 +75,7 @@ class RunLog:
     start_ns: int
     joint_names: tuple[str, ...]
     joints: Series
+    joint_velocities: Series
     ee_pose: Series
     features: Series
     reference: Series
@@ -127,7 +129,7 @@ def read_run_log(path: Path, topics: Collection[str] = tuple(RUN_TOPICS)) -> Run
         if not rows[topic]:
             raise InputError(f"no messages for topic '{topic}' in bag", path)
     stamps = [s for topic_rows in rows.values() for s, _ in topic_rows]
-    joint_names, joints = _joint_states(path, rows[JOINT_STATES])
+    joint_names, joints, joint_velocities = _joint_states(path, rows[JOINT_STATES])
     features = _arrays(path, FEATURES, rows[FEATURES])
     reference = _arrays(path, REFERENCE, rows[REFERENCE])
     if len(features) and len(reference) and features.values.shape[1] != reference.values.shape[1]:
@@ -144,6 +146,7 @@ def read_run_log(path: Path, topics: Collection[str] = tuple(RUN_TOPICS)) -> Run
         start_ns=min(stamps) if stamps else 0,
         joint_names=joint_names,
         joints=joints,
+        joint_velocities=joint_velocities,
         ee_pose=_poses(rows[EE_POSE]),
         features=features,
         reference=reference,
@@ -242,7 +245,9 @@ def _arrays(path: Path, topic: str, rows: list[tuple[int, Any]]) -> Series:
     return _series([(s, list(d)) for (s, _), d in zip(rows, data, strict=True)], width)
 
 
-def _joint_states(path: Path, rows: list[tuple[int, Any]]) -> tuple[tuple[str, ...], Series]:
+def _joint_states(
+    path: Path, rows: list[tuple[int, Any]]
+) -> tuple[tuple[str, ...], Series, Series]:
     positions = [np.asarray(m.position, dtype=float) for _, m in rows]
     sizes = sorted({len(p) for p in positions})
     if len(sizes) > 1:
@@ -254,7 +259,13 @@ def _joint_states(path: Path, rows: list[tuple[int, Any]]) -> tuple[tuple[str, .
     if len(names) != width:
         names = tuple(f"q{j + 1}" for j in range(width))
     series = _series([(s, list(p)) for (s, _), p in zip(rows, positions, strict=True)], width)
-    return names, series
+    velocities = [np.asarray(m.velocity, dtype=float) for _, m in rows]
+    logged = all(len(v) == width for v in velocities)
+    speeds = _series(
+        [(s, list(v) if logged else []) for (s, _), v in zip(rows, velocities, strict=True)],
+        width if logged else 0,
+    )
+    return names, series, speeds
 
 
 def _poses(rows: list[tuple[int, Any]]) -> Series:
