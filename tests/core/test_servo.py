@@ -221,3 +221,22 @@ def test_long_runs_keep_every_iteration() -> None:
     )
     np.testing.assert_allclose(run.poses[-1], PLANT.robot.fkine(run.q[-1]), atol=1e-12)
     np.testing.assert_allclose(run.features[4096], PLANT.project(run.q[4096])[0].ravel(), atol=1e-9)
+
+
+def test_an_unreachable_desired_image_converges_at_its_least_squares_minimum() -> None:
+    """Noise (0.005 px) on the learned desired image: the last reference cannot be met to 0.01 px.
+
+    The servo must stop at the minimum of the feature error (``Jᵀ f̃ ≈ 0``), as converged,
+    next to the true pose, instead of stalling or running to the cap.
+    """
+    uv, _ = planned(60)
+    noisy = uv.copy()
+    noisy[-1] += np.random.default_rng(3).normal(0.0, 0.005, noisy[-1].shape)
+    run = servo(PLANT, Q0, noisy, DEFAULT)
+    assert run.converged, run.stop_detail
+    assert "least-squares minimum" in run.stop_detail
+    remaining = np.linalg.norm(run.features[-1] - noisy[-1].ravel())
+    assert DEFAULT.final_threshold_px < remaining < 0.1
+    dp, dr = pose_errors(run.poses[-1])
+    assert dp <= 1e-3 and dr <= 1e-3
+    assert run.iterations < 2000

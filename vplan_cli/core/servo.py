@@ -43,6 +43,10 @@ class ServoSettings:
         stall_window: stop as stalled when the error to the current reference has not
             fallen below ``stall_ratio`` times its best value for this many iterations.
         stall_ratio: see ``stall_window``.
+        minimum_step: on the last reference, within ``threshold_px``, a joint update whose
+            largest component is below this (rad) means the error has reached its least-
+            squares minimum (``Jᵀ f̃ ≈ 0``): the desired image is not exactly reachable, as
+            with noisy learned images. The run then counts as converged there.
     """
 
     gain: float = 20.0
@@ -55,6 +59,7 @@ class ServoSettings:
     max_joint_step: float | None = None
     stall_window: int = 500
     stall_ratio: float = 0.99
+    minimum_step: float = 1e-9
 
     def problems(self) -> list[tuple[str, str]]:
         """``(option, what is wrong)`` for every invalid setting (empty when valid)."""
@@ -314,6 +319,15 @@ def servo(
             big = float(np.abs(dq).max())
             if big > max_step:
                 dq *= max_step / big
+        if ref == last and err < thr and float(np.abs(dq).max()) < settings.minimum_step:
+            reached = ref
+            reason = "converged"
+            detail = (
+                f"reached the least-squares minimum of the last reference ({last}) after {k} "
+                f"iterations: {err:.3g} px remain, more than {thr_last:g} px (the desired "
+                "image is not exactly reachable, e.g. noise in the learned images)"
+            )
+            break
         q = q + dq
         k += 1
     wall = time.perf_counter() - t_start
