@@ -21,7 +21,7 @@ setup: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
 
-## The main job on the shipped paper scene.
+## The main job on the shipped paper scene: simulate -> reconstruct -> plan -> servo, and a report.
 demo: $(STAMP)
 	$(VPLAN) simulate $(SCENE) --out $(OUT)/paper
 	$(VPLAN) reconstruct $(OUT)/paper/features.json --out $(OUT)/paper/params.json
@@ -80,6 +80,7 @@ typecheck: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plan.py
+	$(PY) benchmarks/bench_servo.py
 
 clean:
 	rm -rf $(VENV) $(OUT)
