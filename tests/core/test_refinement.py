@@ -20,8 +20,10 @@ from vplan_cli.core.refinement import (
     RefinementReport,
     _Problem,
     absolute_conic,
+    conic_pencil,
     initial_model,
     refine_reconstruction,
+    resection,
     upper_triangular_factor,
     usable_images,
 )
@@ -187,6 +189,33 @@ def test_absolute_conic_of_two_rotations_is_K_K_transpose() -> None:
         R = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
         Gs.append(K @ R @ np.linalg.inv(K))
     np.testing.assert_allclose(upper_triangular_factor(absolute_conic(Gs)), K, rtol=1e-8)
+
+
+def test_conic_pencil_of_one_rotation() -> None:
+    K = np.array([[900.0, 35.0, 610.0], [0.0, 950.0, 480.0], [0.0, 0.0, 1.0]])
+    Kn = np.diag([1e-3, 1e-3, 1.0]) @ K  # roughly normalised
+    G = Kn @ rotation_matrix(np.array([0.2, -0.5, 0.3])) @ np.linalg.inv(Kn)
+    pencil = conic_pencil(G)
+    assert len(pencil) > 3
+    for omega in pencil:
+        np.testing.assert_allclose(G @ omega @ G.T, omega, atol=1e-10)
+        assert np.linalg.eigvalsh(omega)[0] > 0
+    # the true conic is a member: it lies in the span of two of them
+    A = np.column_stack([pencil[0].ravel(), pencil[1].ravel()])
+    truth = (Kn @ Kn.T).ravel()
+    coef = np.linalg.lstsq(A, truth, rcond=None)[0]
+    np.testing.assert_allclose(A @ coef, truth, atol=1e-9 * np.abs(truth).max())
+
+
+def test_resection_recovers_the_pose() -> None:
+    rng = np.random.default_rng(3)
+    M = np.array([[2.1, 0.1, 0.2], [0.0, 2.0, -0.1], [0.0, 0.0, 1.0]])
+    Y = rng.uniform(-0.2, 0.2, (8, 3)) + [0.0, 0.0, 1.0]
+    R, c = rotation_matrix(np.array([0.3, 0.2, -0.4])), np.array([0.05, -0.02, 0.1])
+    w = (Y @ R.T + c) @ M.T
+    R_est, c_est = resection(M, Y, w / w[:, 2:])
+    np.testing.assert_allclose(R_est, R, atol=1e-9)
+    np.testing.assert_allclose(c_est, c, atol=1e-9)
 
 
 def test_analytic_jacobian_matches_finite_differences() -> None:

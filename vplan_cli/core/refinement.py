@@ -26,6 +26,7 @@ The result is returned as the parameters of eq. (10) for the same centre, so
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from itertools import combinations
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -53,6 +54,9 @@ GAUGE_WEIGHT = 1e3
 
 MIN_CONIC_EIGENVALUE = 1e-9
 """Smallest eigenvalue, relative to the largest, of an acceptable absolute conic ``M M^T``."""
+
+BEHIND_PENALTY = 1e3
+"""Error (normalised units) counted for a point behind the camera when initial models compete."""
 
 CONIC_CLIP = 1e-3
 """An indefinite conic has its eigenvalues raised to this fraction of the largest."""
@@ -182,6 +186,30 @@ def absolute_conic(Gs: list[np.ndarray]) -> np.ndarray:
     return np.asarray(best)
 
 
+def conic_pencil(G: np.ndarray, samples: int = 36) -> list[np.ndarray]:
+    """Positive definite members of the pencil of conics ``ω`` with ``G ω G^T = ω`` (one rotation).
+
+    Used as candidate cameras when the projective rotations disagree (one of them
+    badly estimated): each is judged by the reprojection of the rigid model it gives.
+    """
+    iu = np.triu_indices(3)
+    basis = []
+    for k in range(6):
+        E = np.zeros((3, 3))
+        E[iu[0][k], iu[1][k]] = E[iu[1][k], iu[0][k]] = 1.0
+        basis.append(E)
+    A = np.column_stack([(G @ E @ G.T - E)[iu] for E in basis])
+    Vt = np.linalg.svd(A)[2]
+    out = []
+    for a in np.linspace(0.0, 2 * np.pi, samples, endpoint=False):
+        v = np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2]
+        omega = sum((c * E for c, E in zip(v, basis, strict=True)), np.zeros((3, 3)))
+        lam = np.linalg.eigvalsh(omega)
+        if lam[0] > MIN_CONIC_EIGENVALUE * lam[-1] > 0:
+            out.append(omega)
+    return out
+
+
 def upper_triangular_factor(omega: np.ndarray) -> np.ndarray:
     """The upper triangular ``M`` with ``M M^T ∝ ω`` and ``M33 = 1`` (positive diagonal)."""
     P = np.eye(3)[::-1]
@@ -207,13 +235,60 @@ def rigid_alignment(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return R, b - R @ a
 
 
+def resection(M: np.ndarray, Y: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose ``R, c`` with ``p ~ M (R Y + c)``: calibrated DLT on ``M^-1 p``, orthonormalised.
+
+    Args:
+        M: the current camera (normalised w-space); Y: (N, 3) points; p: (N, 3) homogeneous image.
+    """
+    x = p @ np.linalg.inv(M).T
+    x = x[:, :2] / x[:, 2:3]
+    centre = Y.mean(axis=0)
+    spread = float(np.linalg.norm(Y - centre, axis=1).mean())
+    Yc = np.c_[(Y - centre) / spread, np.ones(len(Y))]
+    A = np.zeros((2 * len(Y), 12))
+    A[0::2, 0:4], A[0::2, 8:12] = Yc, -x[:, :1] * Yc
+    A[1::2, 4:8], A[1::2, 8:12] = Yc, -x[:, 1:] * Yc
+    P = np.linalg.svd(A)[2][-1].reshape(3, 4)
+    if np.linalg.det(P[:, :3]) < 0:
+        P = -P
+    U, sv, Vt = np.linalg.svd(P[:, :3])
+    R = U @ Vt
+    c = P[:, 3] / sv.mean() * spread
+    return R, c - R @ centre
+
+
+def _reprojection_rms(M: np.ndarray, X: np.ndarray, p: np.ndarray) -> float:
+    """RMS distance (normalised units) between the projections of ``M X`` and ``p``.
+
+    A point behind the camera counts as ``BEHIND_PENALTY`` away, so that poor
+    candidates still compare.
+    """
+    w = X @ M.T
+    with np.errstate(all="ignore"):
+        err = np.sum((w[:, :2] / w[:, 2:3] - p[:, :2]) ** 2, axis=1)
+    err = np.where((w[:, 2] > 0) & np.isfinite(err), err, BEHIND_PENALTY**2)
+    return float(np.sqrt(np.mean(err)))
+
+
+def _initial_pose(
+    M: np.ndarray, Y: np.ndarray, p: np.ndarray, z: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The better of two rigid motions of ``Y`` into an image: aligned onto the linear depths
+    ``M^-1 z p`` (eq. 23/24), or resected from the image alone (when the linear fit is poor)."""
+    candidates = [rigid_alignment(Y, (z[:, None] * p) @ np.linalg.inv(M).T), resection(M, Y, p)]
+    return min(candidates, key=lambda Rc: _reprojection_rms(M, Y @ Rc[0].T + Rc[1], p))
+
+
 def initial_model(px: dict[str, np.ndarray], rec: ProjectiveReconstruction) -> RigidModel:
     """The rigid model nearest the linear reconstruction (normalised w-space).
 
-    ``ω = M M^T`` from the projective rotations, ``M`` its triangular factor,
-    ``Y = M^-1 w0``; each motion is the rigid alignment of ``Y`` onto the
-    camera-aligned points ``M^-1 z p`` of its image (depths of eq. 23/24), and ``o``
-    the least-squares solution of ``(I - R_r) o = c_r`` (least norm with one rotation).
+    ``ω = M M^T`` from the projective rotations (all of them, and each pair when there
+    are three: the camera whose model reprojects best is kept), ``M`` its triangular
+    factor, ``Y = M^-1 w0``; each motion is the rigid alignment of ``Y`` onto the
+    camera-aligned points ``M^-1 z p`` of its image (depths of eq. 23/24) or, when
+    that reprojects worse, the pose resected from the image alone; ``o`` is the
+    least-squares solution of ``(I - R_r) o = c_r`` (least norm with one rotation).
     Aligning the clouds keeps the images close where orthonormalising ``M^-1 G M``
     alone would not.
 
@@ -238,15 +313,56 @@ def initial_model(px: dict[str, np.ndarray], rec: ProjectiveReconstruction) -> R
             except DegenerateGeometryError:
                 continue
             motions[role] = (G, z)
-    M = upper_triangular_factor(absolute_conic([G01, *(G for G, _ in motions.values())]))
+    Gs = [G01, *(G for G, _ in motions.values())]
+    subsets = [Gs] + ([list(pair) for pair in combinations(Gs, 2)] if len(Gs) > 2 else [])
+    conics = []
+    for subset in subsets:
+        try:
+            conics.append(absolute_conic(subset))
+        except DegenerateGeometryError:
+            continue
+    if len(Gs) > 1:  # one projective rotation alone leaves a pencil of conics: sample it
+        conics.extend(omega for G in Gs for omega in conic_pencil(G))
+    models = []
+    for omega in conics:
+        try:
+            M = upper_triangular_factor(omega)
+        except np.linalg.LinAlgError:
+            continue
+        models.append(_model_for_camera(M, w0, p, rec.desired_depths, motions))
+    if not models:
+        msg = (
+            "the learning motions do not fit one camera (no positive definite absolute conic "
+            "from the projective rotations); the linear reconstruction is too far off to refine"
+        )
+        raise DegenerateGeometryError(msg)
+    return min(models, key=lambda model: _model_rms(model, p))
+
+
+def _model_rms(model: RigidModel, p: dict[str, np.ndarray]) -> float:
+    """Reprojection RMS (normalised units) of a model over the images it explains."""
+    roles = [r for r in p if r not in ROTATION_ROLES or r in model.rotations]
+    return float(
+        np.sqrt(np.mean([_reprojection_rms(model.M, model.points(r), p[r]) ** 2 for r in roles]))
+    )
+
+
+def _model_for_camera(
+    M: np.ndarray,
+    w0: np.ndarray,
+    p: dict[str, np.ndarray],
+    desired_depths: np.ndarray,
+    motions: dict[str, tuple[np.ndarray, np.ndarray]],
+) -> RigidModel:
+    """The structure and motions of the rigid model for one camera ``M`` (see initial_model)."""
     M_inv = np.linalg.inv(M)
     Y = w0 @ M_inv.T
-    R, b = rigid_alignment(Y, (rec.desired_depths[:, None] * p["desired"]) @ M_inv.T)
+    R, b = _initial_pose(M, Y, p["desired"], desired_depths)
     origin = None
     rotations: dict[str, np.ndarray] = {}
     offsets = []
     for role, (_, z) in motions.items():
-        rotations[role], c = rigid_alignment(Y, (z[:, None] * p[role]) @ M_inv.T)
+        rotations[role], c = _initial_pose(M, Y, p[role], z)
         offsets.append(c)
     if rotations:
         A = np.vstack([np.eye(3) - Rr for Rr in rotations.values()])
