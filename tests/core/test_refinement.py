@@ -210,7 +210,7 @@ def test_conic_pencil_of_one_rotation() -> None:
 def test_resection_recovers_the_pose() -> None:
     rng = np.random.default_rng(3)
     M = np.array([[2.1, 0.1, 0.2], [0.0, 2.0, -0.1], [0.0, 0.0, 1.0]])
-    Y = rng.uniform(-0.2, 0.2, (8, 3)) + [0.0, 0.0, 1.0]
+    Y = rng.uniform(-0.2, 0.2, (8, 3)) + np.array([0.0, 0.0, 1.0])
     R, c = rotation_matrix(np.array([0.3, 0.2, -0.4])), np.array([0.05, -0.02, 0.1])
     w = (Y @ R.T + c) @ M.T
     R_est, c_est = resection(M, Y, w / w[:, 2:])
