@@ -17,7 +17,12 @@ single learning rotation, the position of ``o`` along its axis (the paper's κ, 
 at its initial value); with no learning rotation, ``o`` does not enter at all and
 ``M`` keeps a one-parameter freedom (a stretch along the axis of ``R``) that leaves
 every image and the plan unchanged. The first two are fixed by residual rows that
-the data never oppose (zero at the optimum); the last is left to the trust region.
+the data never oppose (zero at the optimum); the last is left to the damping of
+Levenberg–Marquardt (MINPACK, analytic Jacobian).
+
+The start is built from the linear solution: the absolute conic ``ω = M M^T`` from
+``G ω G^T = ω`` for the projective rotations (``G01``, ``G0r``, ``G0r2``), ``Y = M^-1 w0``,
+each motion aligned onto the linear depths or resected (see :func:`initial_model`).
 
 The result is returned as the parameters of eq. (10) for the same centre, so
 ``vplan plan`` uses it unchanged: ``G01 = M R M^-1``, ``g0 = M c``, ``g01 = M (R c + b - c)``.
@@ -30,6 +35,7 @@ from itertools import combinations
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import homogeneous, rotation_matrix, skew
 from vplan_cli.core.reconstruction import (
@@ -393,8 +399,6 @@ def _left_jacobian(phi: np.ndarray) -> np.ndarray:
 
 
 def _rotvec(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return np.asarray(Rotation.from_matrix(R).as_rotvec())
 
 
