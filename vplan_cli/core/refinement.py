@@ -49,7 +49,7 @@ from vplan_cli.errors import DegenerateGeometryError, InputError, StageError
 ROTATION_ROLES = ("rotated", "rotated2")
 LEARNING_ROLES = ("initial", "translated", "desired", *ROTATION_ROLES)
 
-MAX_EVALUATIONS = 3000
+MAX_EVALUATIONS = 5000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
