@@ -43,15 +43,16 @@ def test_degenerate_learning_images_are_refused(
 
 @pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize(
-    ("scene_kwargs", "center", "match"), [EXACT_CASES[i] for i in (0, 2, 3, 4)]
+    ("scene_kwargs", "center", "match"), [EXACT_CASES[i] for i in (0, 2, 3, 5)]
 )
 def test_degenerate_learning_images_are_refused_under_noise(
     scene_kwargs: dict, center: str, match: str, seed: int
 ) -> None:
     """0.1 px noise must not hide a missing translation or rotation (residual-based checks).
 
-    Coplanarity and parallel rotation axes are told reliably only on (nearly) noise-free
-    input by the linear method: measured 17/20 and about 10/20 refusals at 0.1 px.
+    Coplanarity, parallel rotation axes and a real but tiny rotation (0.4°, moving the
+    features 0.3 px) are told reliably only on (nearly) noise-free input by the linear
+    method: measured 17/20, about 10/20 and 9/10 refusals at 0.1 px.
     """
     with pytest.raises(DegenerateGeometryError, match="|".join([match, "depths of mixed sign"])):
         reconstruct(_noisy(fixed_scene(**scene_kwargs), 0.1, seed), center)  # type: ignore[arg-type]
@@ -60,13 +61,13 @@ def test_degenerate_learning_images_are_refused_under_noise(
 @pytest.mark.parametrize("seed", range(10))
 @pytest.mark.parametrize("center", ["centroid", "paper", "origin"])
 def test_the_same_scene_without_the_defect_reconstructs_under_noise(center: str, seed: int) -> None:
-    """The thresholds above must not refuse a sound scene with 0.05 px noise.
+    """The thresholds above must not refuse a sound scene with 0.1 px noise.
 
-    The linear method itself (not the checks) breaks down near 0.1–0.2 px on this scene:
-    eq. (24) then gives depths of mixed sign in about 3 % (0.1 px) and 10 % (0.2 px) of
-    seeds. ``--refine`` is the remedy.
+    The linear method itself (not the checks) breaks down beyond: eq. (24) then gives
+    depths of mixed sign or a G01 that is not similar to a rotation in about 7 % (0.2 px)
+    and 25 % (0.5 px) of seeds (30 seeds each). ``--refine`` starts from this result.
     """
-    reconstruct(_noisy(fixed_scene(), 0.05, seed), center)  # type: ignore[arg-type]
+    reconstruct(_noisy(fixed_scene(), 0.1, seed), center)  # type: ignore[arg-type]
 
 
 def test_a_tiny_but_exact_translation_is_enough() -> None:

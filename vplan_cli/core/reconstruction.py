@@ -31,8 +31,13 @@ MIN_POINTS = 6
 RANK_TOL = 1e-9
 """A singular value below this fraction of the largest counts as zero."""
 
-MIN_SIGNAL_TO_RESIDUAL = 10.0
-"""The learning translation must move the features this many times their fit residual."""
+MIN_SIGNAL_TO_RESIDUAL = 5.0
+"""A learning motion must move the features this many times the residual of its fit.
+
+Measured on a 10 cm cube 1.5 m from a 1000 px camera over 200 noisy draws: no rotation at
+all gives 1.1–5.1 (σ = 0.1–0.5 px), a 30° rotation at least 5.3 at σ = 0.5 px (rotated2)
+and 30 at σ = 0.1 px; no translation gives about 0.2.
+"""
 
 COPLANAR_RESIDUAL_RATIO = 1.2
 """Features whose translated image a homography fits this well (vs eq. 18) count as coplanar."""
@@ -281,27 +286,32 @@ def projective_motion(
     """
     N = len(w0)
     centre = w0.mean(axis=0)
-    wc = w0 - centre  # conditioning only: b is moved back below
+    _, spread, axes = np.linalg.svd(w0 - centre, full_matrices=False)
+    if spread[-1] / spread[0] < COPLANAR_TOL:
+        msg = (
+            f"features are coplanar (smallest spread {spread[-1] / spread[0]:.2g} of the "
+            "largest): the projective motion is not defined; use a non-coplanar set of "
+            "at least 6 features"
+        )
+        raise DegenerateGeometryError(msg)
+    # Conditioning only (undone below): whiten the scaled points, w' = W (w - centre), and
+    # normalise this image on its own, p' = Tp p; then z p' = (Tp G W^-1) w' + Tp (G c + b).
+    W = np.diag(np.sqrt(N) / spread) @ axes
+    Tp = normalising_similarity(p[:, :2] / p[:, 2:3])
+    wn, pn = (w0 - centre) @ W.T, p @ Tp.T
     A = np.zeros((3 * N, 12 + N))
     for r in range(3):
-        A[r::3, 3 * r : 3 * r + 3] = wc
+        A[r::3, 3 * r : 3 * r + 3] = wn
         A[r::3, 9 + r] = 1.0
-    A[np.arange(3 * N), 12 + np.repeat(np.arange(N), 3)] = -p.ravel()
+    A[np.arange(3 * N), 12 + np.repeat(np.arange(N), 3)] = -pn.ravel()
     x, s = _null_vector(A)
-    if s[-2] / s[0] < RANK_TOL:
-        spread = np.linalg.svd(wc, compute_uv=False)
-        if spread[-1] / spread[0] < COPLANAR_TOL:
-            msg = (
-                f"features are coplanar (smallest spread {spread[-1] / spread[0]:.2g} of the "
-                "largest): the projective motion is not defined; use a non-coplanar set of "
-                "at least 6 features"
-            )
-            raise DegenerateGeometryError(msg)
     _check_null_space(
         s,
         f"{role}: the motion to this image is not determined",
         "check that the features are not coplanar and that the ids match the initial image",
     )
+    Tp_inv = np.linalg.inv(Tp)
+    x = np.concatenate([(Tp_inv @ x[:9].reshape(3, 3) @ W).ravel(), Tp_inv @ x[9:12], x[12:]])
     G, b, z = x[:9].reshape(3, 3), x[9:12], x[12:]
     alpha = _real_eigenvalue(G).real
     if abs(alpha) < np.finfo(float).eps:
@@ -411,6 +421,26 @@ def axes_intersection(
     return np.linalg.solve(W, np.linalg.solve(M, rhs)) + mean, float(lam[0])
 
 
+def _check_geodesic_exists(G01: np.ndarray) -> None:
+    """Refuse a ``G01`` with negative real eigenvalues: it is not similar to a rotation.
+
+    A rotation by θ has eigenvalues ``1, e^{±jθ}``; noise can turn the pair into two real
+    numbers. Positive ones still have the principal power of eq. (28); negative ones
+    (the pair of a rotation near 180°, or a badly conditioned fit) have no real geodesic.
+    """
+    eig = np.linalg.eigvals(G01)
+    real = np.abs(eig.imag) <= 1e-9 * np.abs(eig).max()
+    if np.any(real & (eig.real < 0)):
+        values = ", ".join(f"{e.real:.3g}{e.imag:+.3g}j" for e in eig)
+        msg = (
+            f"desired: the projective rotation G01 has negative real eigenvalues ({values}), "
+            "so it is not similar to a rotation and has no geodesic: the desired rotation is "
+            "near 180 deg, or the pixel noise is too large for the linear method (try "
+            "--refine, larger learning motions or more features)"
+        )
+        raise DegenerateGeometryError(msg)
+
+
 # --------------------------------------------------------------------------- the whole of §2.1–2.3
 
 
@@ -478,6 +508,7 @@ def reconstruct(
     else:
         g0, axes_eig = axes_intersection(rotations["rotated"], rotations["rotated2"], w0)
 
+    _check_geodesic_exists(G01)
     # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
     g_bar01 = b01 + G01 @ g0
     g01 = g_bar01 - g0
