@@ -34,7 +34,7 @@ from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import invert, rotation_matrix, transform
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
 from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
@@ -243,16 +243,7 @@ def run(truth: Truth, sigma: float, seeds: int, points: int) -> dict[tuple[str, 
                 try:
                     if method == "refined":
                         rec, _ = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
-                    uv = plan_image_trajectory(
-                        rec.G01,
-                        rec.g0,
-                        rec.g01,
-                        rec.initial_points,
-                        rec.initial_depths,
-                        sigmas,
-                        rec.normalisation,
-                        rec.desired_points,
-                    )[..., :2]
+                    uv = plan_reconstruction(rec, sigmas)[..., :2]
                 except VplanError:
                     tally.failures += 1
                     continue

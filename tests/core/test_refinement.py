@@ -14,7 +14,7 @@ from scipy.stats import chi2
 
 from tests.scenes import TrueScene, true_scenes
 from vplan_cli.core.geometry import invert, rotation_matrix, transform
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import Center, reconstruct, required_roles
 from vplan_cli.core.refinement import (
     RefinementReport,
@@ -103,16 +103,7 @@ def planned(
     report = None
     if refine:
         rec, report = refine_reconstruction(rec.ids, usable_images(rec_images, rec.ids), rec)
-    uv = plan_image_trajectory(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas,
-        rec.normalisation,
-        rec.desired_points,
-    )
+    uv = plan_reconstruction(rec, sigmas)
     return rec, report, uv[..., :2]
 
 
