@@ -88,7 +88,9 @@ def test_missing_wrong_size_and_undecodable_images_name_the_role(tmp_path: Path)
     with pytest.raises(InputError, match=r"images.desired: cannot decode image file desired.png"):
         load_image(path, "desired", cap.images.desired)
     (tmp_path / "initial.png").unlink()
-    with pytest.raises(InputError, match=r"images.initial: image file initial.png not found") as err:
+    with pytest.raises(
+        InputError, match=r"images.initial: image file initial.png not found"
+    ) as err:
         load_image(path, "initial", cap.images.initial)
     assert err.value.source == str(path)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
@@ -31,14 +31,14 @@ SIM_PERIOD_NS = 2_000_000_000
 """Time between simulated frames in a recorded bag (2 s: the robot moving between poses)."""
 
 
-class BagStorageChoice(str, Enum):  # noqa: UP042 - as the other choices
+class BagStorageChoice(StrEnum):
     """``--bag-storage`` values for ROS2 bags (a ``*.bag`` path is always ROS1)."""
 
     mcap = "mcap"
     sqlite3 = "sqlite3"
 
 
-class RefinementChoice(str, Enum):  # noqa: UP042 - as the other choices
+class RefinementChoice(StrEnum):
     """``--refine`` values of ``vplan extract``."""
 
     edges = "edges"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
@@ -12,7 +12,7 @@ from vplan_cli.cli.capture_cmd import BagStorageChoice, render_learning
 from vplan_cli.errors import UsageError, about
 
 
-class CenterChoice(str, Enum):
+class CenterChoice(StrEnum):
     """``--center`` values (see README: why centroid is the default)."""
 
     centroid = "centroid"
@@ -27,10 +27,14 @@ def simulate(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise.")] = 0,
     bag: Annotated[
         Path | None,
-        typer.Option("--bag", help="Also record the rendered frames as a bag: *.bag ROS1, else a ROS2 directory."),
+        typer.Option(
+            "--bag",
+            help="Also record the rendered frames as a bag: *.bag ROS1, else a ROS2 directory.",
+        ),
     ] = None,
     bag_storage: Annotated[
-        BagStorageChoice | None, typer.Option("--bag-storage", help="ROS2 storage of --bag (default mcap).")
+        BagStorageChoice | None,
+        typer.Option("--bag-storage", help="ROS2 storage of --bag (default mcap)."),
     ] = None,
 ) -> None:
     """Simulate the learning images of a scene: DIR/features.json (exact projections + noise).
@@ -50,9 +54,20 @@ def simulate(
     scn = read_model(scene, Scene)
     with about(scene):
         K = np.asarray(scn.camera.K, dtype=float)
-        poses = learning_poses(scn.initial_pose.matrix(), scn.desired_pose.matrix(), learning_motions(scn))
-        uv = simulate_images(K, scn.camera.pose.matrix(), poses, scn.model_points(), noise, np.random.default_rng(seed))
-    rendered = render_learning(scene, scn, poses, out, seed, bag, None if bag_storage is None else bag_storage.value)
+        poses = learning_poses(
+            scn.initial_pose.matrix(), scn.desired_pose.matrix(), learning_motions(scn)
+        )
+        uv = simulate_images(
+            K,
+            scn.camera.pose.matrix(),
+            poses,
+            scn.model_points(),
+            noise,
+            np.random.default_rng(seed),
+        )
+    rendered = render_learning(
+        scene, scn, poses, out, seed, bag, None if bag_storage is None else bag_storage.value
+    )
     ids = scn.feature_ids()
     images = Images(**{role: ImageFeatures.from_arrays(ids, pts) for role, pts in uv.items()})
     target = out / "features.json"
@@ -67,7 +82,11 @@ def reconstruct(
     out: Annotated[Path, typer.Option("--out", help="Params file to write (JSON).")],
     center: Annotated[
         CenterChoice,
-        typer.Option("--center", help="Point moved in a straight line: centroid, origin (needs rotated2) or paper (kappa = 0)."),
+        typer.Option(
+            "--center",
+            help="Point moved in a straight line: centroid, origin (needs rotated2) or "
+            "paper (kappa = 0).",
+        ),
     ] = CenterChoice.centroid,
     refine: Annotated[
         bool,
@@ -107,7 +126,8 @@ def reconstruct(
     )
     typer.echo(
         f"wrote {out}: {len(params.ids)} features, centre {params.center}, rotation "
-        f"{params.rotation_angle_deg:.2f} deg, worst fit {worst[0]} {worst[1].residual_max_px:.3g} px"
+        f"{params.rotation_angle_deg:.2f} deg, worst fit {worst[0]} "
+        f"{worst[1].residual_max_px:.3g} px"
         f"{refined}"
     )
 
@@ -132,10 +152,13 @@ def plan(
     with about(params):
         planned = plan_image_trajectory(sigmas=sigmas, **prm.arrays())
     ids = np.asarray(prm.ids)
-    write_trajectory(out, Trajectory(sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2]))
+    write_trajectory(
+        out, Trajectory(sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2])
+    )
     span = planned[..., :2].reshape(-1, 2)
     typer.echo(
         f"wrote {out}: {len(sigmas)} steps x {len(ids)} features, rotation "
         f"{prm.rotation_angle_deg:.2f} deg about the {prm.center} centre, image span "
-        f"u [{span[:, 0].min():.1f}, {span[:, 0].max():.1f}] v [{span[:, 1].min():.1f}, {span[:, 1].max():.1f}] px"
+        f"u [{span[:, 0].min():.1f}, {span[:, 0].max():.1f}] "
+        f"v [{span[:, 1].min():.1f}, {span[:, 1].max():.1f}] px"
     )

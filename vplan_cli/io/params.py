@@ -77,7 +77,7 @@ class RefinementReport(Model):
 
 
 class Params(Model):
-    """A params file (``vplan reconstruct`` -> ``vplan plan``). Quantities in pixels, depths scaled."""
+    """A params file (``vplan reconstruct`` -> ``vplan plan``): pixels, depths scaled."""
 
     format: Literal["vplan.params"] = "vplan.params"
     version: Literal[1] = 1

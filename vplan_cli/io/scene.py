@@ -18,7 +18,9 @@ APRILTAG_36H11_COUNT = 587
 class Camera(Model):
     """A pinhole camera fixed in the robot base frame (eye-to-hand)."""
 
-    K: Matrix3 = Field(description="intrinsics, upper triangular with K[2] = [0, 0, 1]; skew allowed")
+    K: Matrix3 = Field(
+        description="intrinsics, upper triangular with K[2] = [0, 0, 1]; skew allowed"
+    )
     pose: Pose = Field(description="bTc: the camera frame in the robot base frame")
     width: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor width, px")
     height: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor height, px")
@@ -158,7 +160,9 @@ class Markers(Model):
 class Imaging(Model):
     """Image formation settings for rendered scenes."""
 
-    noise_grey: Annotated[float, Field(ge=0)] = Field(0.0, description="sensor noise sigma, grey levels")
+    noise_grey: Annotated[float, Field(ge=0)] = Field(
+        0.0, description="sensor noise sigma, grey levels"
+    )
     blur_px: Annotated[float, Field(ge=0)] = Field(0.0, description="Gaussian blur sigma, px")
     background_grey: Annotated[int, Field(ge=0, le=255)] = 128
     supersample: Annotated[int, Field(ge=1, le=32)] = Field(
