@@ -239,3 +239,16 @@ def test_reconstruct_and_plan_import_no_heavy_module(tmp_path: Path, features: P
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip().splitlines()[-1] == "HEAVY=", f"heavy modules imported: {res.stdout}"
+
+
+def test_version_help_and_unknown_command(vplan) -> None:  # type: ignore[no-untyped-def]
+    from vplan_cli import __version__
+
+    res = vplan("--version")
+    assert (res.code, res.out.strip()) == (0, __version__)
+    res = vplan("--help")
+    assert res.code == 0
+    for command in ("simulate", "capture", "extract", "reconstruct", "plan", "servo", "figures"):
+        assert command in res.out
+    res = vplan("bogus")
+    assert res.code == 2 and res.err.startswith("error: ") and len(res.err.strip().splitlines()) == 1

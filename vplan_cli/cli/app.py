@@ -6,7 +6,6 @@ commands that need them, never at start-up.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -32,8 +31,9 @@ app.command("figures")(figures)
 app.command("servo")(servo)
 
 
-@app.callback()
+@app.callback(invoke_without_command=True)
 def _root(
+    ctx: typer.Context,
     version: Annotated[bool, typer.Option("--version", help="Print the version and exit.")] = False,
 ) -> None:
     """Uncalibrated image-space path planning and visual servoing with a fixed camera."""
@@ -42,6 +42,6 @@ def _root(
 
         typer.echo(__version__)
         raise typer.Exit(0)
-
-
-__all__ = ["Path", "app"]
+    if ctx.invoked_subcommand is None:
+        typer.echo(ctx.get_help())
+        raise typer.Exit(0)
