@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vplan_cli.core.geometry import invert, project, rotation_matrix, transform
+from vplan_cli.errors import DegenerateGeometryError
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,10 @@ def simulate_images(
     rng = rng if rng is not None else np.random.default_rng(0)
     images = {}
     for role, bTe in poses.items():
-        uv, _ = project(K, features_in_camera(bTc, bTe, model_points))
+        try:
+            uv, _ = project(K, features_in_camera(bTc, bTe, model_points))
+        except DegenerateGeometryError as err:
+            raise DegenerateGeometryError(f"{role} image: {err.message}") from None
         if noise_px > 0:
             uv = uv + rng.normal(0.0, noise_px, uv.shape)
         images[role] = uv
