@@ -53,6 +53,12 @@ def _reject_constant(name: str) -> float:
     raise ValueError(msg)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 @contextmanager
 def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
     """Open a temporary file beside ``path``; rename it over ``path`` only on success."""
@@ -61,6 +67,7 @@ def atomic_output(path: Path, mode: str = "w") -> Iterator[IO[str]]:
     try:
         with os.fdopen(fd, mode, encoding="utf-8", newline="") as handle:
             yield handle
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
