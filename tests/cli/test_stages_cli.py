@@ -251,4 +251,37 @@ def test_version_help_and_unknown_command(vplan) -> None:  # type: ignore[no-unt
     for command in ("simulate", "capture", "extract", "reconstruct", "plan", "servo", "figures"):
         assert command in res.out
     res = vplan("bogus")
-    assert res.code == 2 and res.err.startswith("error: ") and len(res.err.strip().splitlines()) == 1
+    assert (
+        res.code == 2 and res.err.startswith("error: ") and len(res.err.strip().splitlines()) == 1
+    )
+
+
+def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+    data = json.loads(features.read_text())
+    data["images"]["desired"]["points"][0]["u"] = 1e300
+    bad = tmp_path / "huge.json"
+    bad.write_text(json.dumps(data))
+    out = tmp_path / "p.json"
+    _assert_clean_failure(
+        vplan("reconstruct", bad, "--out", out), 1, str(bad), out, "images.desired.points.0.u"
+    )
+
+
+def test_an_unexpected_failure_is_still_one_line(
+    tmp_path: Path, features: Path, vplan, monkeypatch: pytest.MonkeyPatch
+) -> None:  # type: ignore[no-untyped-def]
+    import vplan_cli.core.reconstruction as rec
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise ZeroDivisionError("simulated bug")
+
+    monkeypatch.setattr(rec, "reconstruct", broken)
+    monkeypatch.delenv("VPLAN_DEBUG", raising=False)
+    out = tmp_path / "p.json"
+    res = vplan("reconstruct", features, "--out", out)
+    assert res.code == 1
+    assert res.err.strip() == (
+        "error: internal error (ZeroDivisionError: simulated bug); set VPLAN_DEBUG=1 for the "
+        "traceback and please report it"
+    )
+    assert not out.exists()

@@ -6,6 +6,7 @@ This is the only place where exceptions become exit codes:
 
 from __future__ import annotations
 
+import os
 import sys
 
 import typer
@@ -39,4 +40,13 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         typer.echo("error: interrupted", err=True)
         sys.exit(130)
+    except Exception as err:  # the contract: one line, no traceback, even for a bug
+        if os.environ.get("VPLAN_DEBUG"):
+            raise
+        typer.echo(
+            f"error: internal error ({type(err).__name__}: {_one_line(str(err))}); "
+            "set VPLAN_DEBUG=1 for the traceback and please report it",
+            err=True,
+        )
+        sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, FiniteFloat, field_validator
+from pydantic import Field, field_validator
 
 from vplan_cli.io.common import Model
 
@@ -13,12 +13,18 @@ Role = Literal["initial", "translated", "rotated", "desired", "rotated2"]
 ROLES: tuple[Role, ...] = ("initial", "translated", "rotated", "desired", "rotated2")
 
 
+PIXEL_BOUND = 1e7
+"""No sensor is this large: a coordinate beyond it is a unit or file error."""
+
+Pixel = Annotated[float, Field(ge=-PIXEL_BOUND, le=PIXEL_BOUND, allow_inf_nan=False)]
+
+
 class ImagePoint(Model):
     """One feature in one image, in full-sensor pixel coordinates."""
 
     id: Annotated[int, Field(ge=0)]
-    u: FiniteFloat
-    v: FiniteFloat
+    u: Pixel
+    v: Pixel
 
 
 class ImageFeatures(Model):
