@@ -33,56 +33,20 @@ import numpy as np
 from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 
-from vplan_cli.core.geometry import invert, rotation_matrix, transform
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.scenes import TrueScene, paper_scene, realistic_scene
+from vplan_cli.core.geometry import invert
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
-from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
 from vplan_cli.errors import VplanError
-from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene, learning_motions
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@dataclass(frozen=True)
-class Truth:
-    """A scene in camera coordinates and its exact images."""
-
-    name: str
-    K: np.ndarray
-    cT0: np.ndarray
-    cT1: np.ndarray
-    model: np.ndarray
-    motions: LearningMotions
-    images: dict[str, np.ndarray]
-
-
-def paper_truth() -> Truth:
-    scn = read_model(ROOT / "data" / "scenes" / "paper.json", Scene)
-    cTb = invert(scn.camera.pose.matrix())
-    cT0, cT1 = cTb @ scn.initial_pose.matrix(), cTb @ scn.desired_pose.matrix()
-    K = np.asarray(scn.camera.K, dtype=float)
-    motions = learning_motions(scn)
-    model = scn.model_points()
-    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
-    return Truth("paper", K, cT0, cT1, model, motions, images)
-
-
-def realistic_truth() -> Truth:
-    rng = np.random.default_rng(5)
-    corners = np.array([[x, y, z] for x in (0, 0.25) for y in (0, 0.25) for z in (0, 0.25)])
-    model = np.vstack([corners + rng.uniform(-0.03, 0.03, (8, 3)), rng.uniform(0, 0.25, (4, 3))])
-    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 512.0], [0.0, 0.0, 1.0]])
-    cT0 = transform(rotation_matrix(np.array([0.4, -0.3, 0.2])), np.array([-0.1, -0.1, 1.3]))
-    cT1 = cT0 @ transform(rotation_matrix(np.array([0.3, -0.8, 0.5])), np.array([0.1, -0.15, 0.1]))
-    motions = LearningMotions(
-        translation=np.array([0.1, 0.05, -0.05]),
-        rotation=np.radians([0.0, 0.0, 30.0]),
-        rotation2=np.radians([30.0, 0.0, 0.0]),
-    )
-    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
-    return Truth("realistic", K, cT0, cT1, model, motions, images)
+Truth = TrueScene
+NAMES = {"paper": paper_scene, "realistic": realistic_scene}
 
 
 # --------------------------------------------------------------------------- ground truth of a plan
@@ -260,7 +224,6 @@ def main() -> None:
         "--scenes", nargs="+", default=["paper", "realistic"], choices=["paper", "realistic"]
     )
     args = parser.parse_args()
-    truths = {"paper": paper_truth, "realistic": realistic_truth}
     print(
         f"{args.seeds} seeds, {args.points} points; per method: ok/runs, median and p90 over waypoints of "
         "the RMS residual (px) of a rigid pose fit with the true K and model, median final EE position "
@@ -270,7 +233,7 @@ def main() -> None:
     print(header)
     print("-" * len(header))
     for name in args.scenes:
-        truth = truths[name]()
+        truth = NAMES[name]()
         for sigma in args.sigmas:
             start = time.perf_counter()
             tallies = run(truth, sigma, args.seeds, args.points)

@@ -6,6 +6,7 @@ The camera frame is the world frame here (``bTc = I``): the reconstruction never
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from hypothesis import assume
@@ -20,6 +21,8 @@ from vplan_cli.core.simulation import (
     learning_poses,
     simulate_images,
 )
+from vplan_cli.io.files import read_model
+from vplan_cli.io.scene import Scene, learning_motions
 
 
 @dataclass(frozen=True)
@@ -183,6 +186,41 @@ def fixed_scene(
         translation=np.asarray(translation, float),
         rotation=np.asarray(rotation, float),
         rotation2=None if rotation2 is None else np.asarray(rotation2, float),
+    )
+    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
+    return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)
+
+
+PAPER_SCENE_FILE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
+
+
+def paper_scene() -> TrueScene:
+    """The paper's scene (data/scenes/paper.json) in camera coordinates."""
+    scn = read_model(PAPER_SCENE_FILE, Scene)
+    cTb = invert(scn.camera.pose.matrix())
+    cT0, cT1 = cTb @ scn.initial_pose.matrix(), cTb @ scn.desired_pose.matrix()
+    motions = learning_motions(scn)
+    K = np.asarray(scn.camera.K, dtype=float)
+    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), scn.model_points())
+    return TrueScene(
+        K=K, cT0=cT0, cT1=cT1, model=scn.model_points(), motions=motions, images=images
+    )
+
+
+def realistic_scene() -> TrueScene:
+    """A realistic scene: 1280x1024 camera, 12 features spanning ~200 px, 1.3 m away."""
+    rng = np.random.default_rng(5)
+    corners = np.array([[x, y, z] for x in (0, 0.25) for y in (0, 0.25) for z in (0, 0.25)])
+    model = np.vstack([corners + rng.uniform(-0.03, 0.03, (8, 3)), rng.uniform(0, 0.25, (4, 3))])
+    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 512.0], [0.0, 0.0, 1.0]])
+    cT0 = transform(Rotation.from_rotvec([0.4, -0.3, 0.2]).as_matrix(), np.array([-0.1, -0.1, 1.3]))
+    cT1 = cT0 @ transform(
+        Rotation.from_rotvec([0.3, -0.8, 0.5]).as_matrix(), np.array([0.1, -0.15, 0.1])
+    )
+    motions = LearningMotions(
+        translation=np.array([0.1, 0.05, -0.05]),
+        rotation=np.radians([0.0, 0.0, 30.0]),
+        rotation2=np.radians([30.0, 0.0, 0.0]),
     )
     images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
     return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)

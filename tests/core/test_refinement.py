@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -12,8 +10,8 @@ from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from tests.scenes import TrueScene, true_scenes
-from vplan_cli.core.geometry import invert, rotation_matrix, transform
+from tests.scenes import TrueScene, paper_scene, realistic_scene, true_scenes
+from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import Center, reconstruct, required_roles
 from vplan_cli.core.refinement import (
@@ -27,43 +25,9 @@ from vplan_cli.core.refinement import (
     upper_triangular_factor,
     usable_images,
 )
-from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
 from vplan_cli.errors import InputError, StageError
-from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene, learning_motions
 
-PAPER = Path(__file__).resolve().parents[2] / "data" / "scenes" / "paper.json"
 CENTERS: tuple[Center, ...] = ("centroid", "paper", "origin")
-
-
-def paper_scene() -> TrueScene:
-    """The paper's scene (data/scenes/paper.json) in camera coordinates."""
-    scn = read_model(PAPER, Scene)
-    cTb = invert(scn.camera.pose.matrix())
-    cT0, cT1 = cTb @ scn.initial_pose.matrix(), cTb @ scn.desired_pose.matrix()
-    motions = learning_motions(scn)
-    K = np.asarray(scn.camera.K, dtype=float)
-    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), scn.model_points())
-    return TrueScene(
-        K=K, cT0=cT0, cT1=cT1, model=scn.model_points(), motions=motions, images=images
-    )
-
-
-def workcell_scene() -> TrueScene:
-    """A realistic scene: 1280x1024 camera, 12 features spanning ~200 px, 1.3 m away."""
-    rng = np.random.default_rng(5)
-    corners = np.array([[x, y, z] for x in (0, 0.25) for y in (0, 0.25) for z in (0, 0.25)])
-    model = np.vstack([corners + rng.uniform(-0.03, 0.03, (8, 3)), rng.uniform(0, 0.25, (4, 3))])
-    K = np.array([[1000.0, 0.0, 640.0], [0.0, 1000.0, 512.0], [0.0, 0.0, 1.0]])
-    cT0 = transform(rotation_matrix(np.array([0.4, -0.3, 0.2])), np.array([-0.1, -0.1, 1.3]))
-    cT1 = cT0 @ transform(rotation_matrix(np.array([0.3, -0.8, 0.5])), np.array([0.1, -0.15, 0.1]))
-    motions = LearningMotions(
-        translation=np.array([0.1, 0.05, -0.05]),
-        rotation=np.radians([0.0, 0.0, 30.0]),
-        rotation2=np.radians([30.0, 0.0, 0.0]),
-    )
-    images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
-    return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)
 
 
 def true_centre(scene: TrueScene, center: Center) -> np.ndarray:
@@ -210,7 +174,7 @@ def test_resection_recovers_the_pose() -> None:
 
 
 def test_analytic_jacobian_matches_finite_differences() -> None:
-    scene = workcell_scene()
+    scene = realistic_scene()
     images = noisy(scene, 0.5, 0)
     rec = reconstruct(images, "origin")
     px = usable_images(images, rec.ids)
@@ -246,7 +210,7 @@ def test_noisy_refinement_reaches_the_noise_level(center: Center, roles: int) ->
     Pooled over seeds, it must lie inside the two-sided 1e-4 bounds; the refined RMS
     is never worse than the rigid model at the linear solution.
     """
-    scene, sigma, seeds = workcell_scene(), 0.5, range(6)
+    scene, sigma, seeds = realistic_scene(), 0.5, range(6)
     keep = ("initial", "translated", "desired", "rotated", "rotated2")[:roles]
     n = len(scene.model)
     total = 0.0
@@ -261,7 +225,7 @@ def test_noisy_refinement_reaches_the_noise_level(center: Center, roles: int) ->
 
 
 def test_noisy_refined_plan_is_nearer_the_rigid_motion_than_the_linear() -> None:
-    scene, sigmas = workcell_scene(), sigmas_for(20)
+    scene, sigmas = realistic_scene(), sigmas_for(20)
     errors = {False: [], True: []}
     for seed in range(6):
         images = noisy(scene, 0.5, seed)
@@ -276,7 +240,7 @@ def test_noisy_refined_plan_is_nearer_the_rigid_motion_than_the_linear() -> None
 
 
 def test_no_convergence_is_a_stage_error() -> None:
-    scene = workcell_scene()
+    scene = realistic_scene()
     images = noisy(scene, 0.5, 1)
     rec = reconstruct(images, "origin")
     with pytest.raises(StageError, match=r"did not converge in 2 evaluations.*without --refine"):
@@ -284,7 +248,7 @@ def test_no_convergence_is_a_stage_error() -> None:
 
 
 def test_ids_or_images_that_do_not_match_are_input_errors() -> None:
-    scene = workcell_scene()
+    scene = realistic_scene()
     images = scene.image_dicts()
     rec = reconstruct(images, "origin")
     px = usable_images(images, rec.ids)
@@ -295,7 +259,7 @@ def test_ids_or_images_that_do_not_match_are_input_errors() -> None:
 
 
 def test_usable_images_skips_images_with_other_ids() -> None:
-    scene = workcell_scene()
+    scene = realistic_scene()
     images = scene.image_dicts()
     del images["rotated2"][int(scene.ids[0])]
     rec = reconstruct(images, "paper")
