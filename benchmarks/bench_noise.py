@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.scenes import TrueScene, paper_scene, realistic_scene
+from tests.scenes import TrueScene, paper_scene, realistic_scene, true_centre
 from vplan_cli.core.geometry import invert
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
@@ -50,18 +50,6 @@ NAMES = {"paper": paper_scene, "realistic": realistic_scene}
 
 
 # --------------------------------------------------------------------------- ground truth of a plan
-
-
-def true_centre(truth: Truth, center: Center) -> np.ndarray:
-    """The plan's centre in the initial end-effector frame."""
-    if center == "centroid":
-        return np.asarray(truth.model.mean(axis=0))
-    if center == "origin":
-        return np.zeros(3)
-    cR0, ct0 = truth.cT0[:3, :3], truth.cT0[:3, 3]
-    a, d = truth.K @ ct0, truth.K @ cR0 @ truth.motions.rotation
-    g0 = a - (a @ d) / (d @ d) * d  # kappa = 0 in pixel w-space
-    return np.asarray(cR0.T @ (np.linalg.solve(truth.K, g0) - ct0))
 
 
 def ideal_origins(truth: Truth, center: Center, sigmas: np.ndarray) -> np.ndarray:

@@ -224,3 +224,16 @@ def realistic_scene() -> TrueScene:
     )
     images = simulate_images(K, np.eye(4), learning_poses(cT0, cT1, motions), model)
     return TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)
+
+
+def true_centre(scene: TrueScene, center: str) -> np.ndarray:
+    """The centre of the plan in the initial end-effector frame, from the ground truth."""
+    if center == "centroid":
+        return np.asarray(scene.model.mean(axis=0))
+    if center == "origin":
+        return np.zeros(3)
+    # paper: kappa = 0, the point of the rotation axis line nearest the origin of pixel w-space
+    cR0, ct0 = scene.cT0[:3, :3], scene.cT0[:3, 3]
+    a, d = scene.K @ ct0, scene.K @ cR0 @ scene.motions.rotation
+    g0 = a - (a @ d) / (d @ d) * d
+    return np.asarray(cR0.T @ (np.linalg.solve(scene.K, g0) - ct0))

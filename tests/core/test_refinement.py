@@ -10,7 +10,7 @@ from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from tests.scenes import TrueScene, paper_scene, realistic_scene, true_scenes
+from tests.scenes import TrueScene, paper_scene, realistic_scene, true_centre, true_scenes
 from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import Center, reconstruct, required_roles
@@ -28,19 +28,6 @@ from vplan_cli.core.refinement import (
 from vplan_cli.errors import InputError, StageError
 
 CENTERS: tuple[Center, ...] = ("centroid", "paper", "origin")
-
-
-def true_centre(scene: TrueScene, center: Center) -> np.ndarray:
-    """The centre of the plan in the initial end-effector frame, from the ground truth."""
-    if center == "centroid":
-        return np.asarray(scene.model.mean(axis=0))
-    if center == "origin":
-        return np.zeros(3)
-    # paper: kappa = 0, the point of the rotation axis line nearest the origin of pixel w-space
-    cR0, ct0 = scene.cT0[:3, :3], scene.cT0[:3, 3]
-    a, d = scene.K @ ct0, scene.K @ cR0 @ scene.motions.rotation
-    g0 = a - (a @ d) / (d @ d) * d
-    return np.asarray(cR0.T @ (np.linalg.solve(scene.K, g0) - ct0))
 
 
 def true_plan(scene: TrueScene, center: Center, sigmas: np.ndarray) -> np.ndarray:
