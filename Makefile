@@ -53,7 +53,7 @@ figures: $(STAMP)
 	  $(foreach n,$(FIGURE_POINTS),--label "$(n) points") \
 	  --scene data/scenes/paper.json --out $(FIGURES)
 
-## The workcell scene through rendered 1280x1024 images and a recorded bag, end to end.
+## The workcell scene through rendered 1280x1024 images and a recorded bag, end to end (to the servo).
 ## BAG=cell.bag (ROS1) by default; BAG=cell_mcap or BAG=cell_db BAG_STORAGE=sqlite3 for ROS2.
 WORKCELL    ?= data/scenes/workcell.json
 BAG         ?= cell.bag
@@ -67,6 +67,7 @@ demo-workcell: $(STAMP)
 	$(VPLAN) extract $(WC)/capture/capture.json --out $(WC)/features.json
 	$(VPLAN) reconstruct $(WC)/features.json --out $(WC)/params.json
 	$(VPLAN) plan $(WC)/params.json --points $(POINTS) --out $(WC)/trajectory.csv
+	$(VPLAN) servo $(WC)/trajectory.csv --scene $(WORKCELL) --out $(WC)/run.mcap --summary $(WC)/summary.json
 
 ## Regenerate schemas/*.json from the pydantic models.
 schemas: $(STAMP)
