@@ -2,8 +2,10 @@
 
 All linear systems are solved in Hartley-normalised pixel coordinates ``T p``
 (one similarity for every image, so that ``z (T p) = T (z p)`` keeps the depths
-and eq. (10) keeps its form with ``T G T^-1`` and ``T g``); the results are
-returned in pixels. Depths are known up to one scale, fixed by ``mean(z0) = 1``.
+and eq. (10) keeps its form with ``T G T^-1`` and ``T g``); eq. (23)/(24) are in
+addition conditioned per system (whitened scaled points, the moved image normalised
+on its own) and mapped back. The results are returned in pixels. Depths are known up
+to one scale, fixed by ``mean(z0) = 1``.
 """
 
 from __future__ import annotations
@@ -493,6 +495,7 @@ def reconstruct(
 
     G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")
     fits["desired"] = LinearFit(s1, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv))
+    _check_geodesic_exists(G01)
 
     rotations: dict[str, RotationEstimate] = {}
     for role in ("rotated", "rotated2"):
@@ -508,7 +511,6 @@ def reconstruct(
     else:
         g0, axes_eig = axes_intersection(rotations["rotated"], rotations["rotated2"], w0)
 
-    _check_geodesic_exists(G01)
     # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
     g_bar01 = b01 + G01 @ g0
     g01 = g_bar01 - g0
