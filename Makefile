@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell figures schemas lint typecheck bench clean
+.PHONY: setup test demo demo-workcell figures schemas lint typecheck bench bench-accuracy clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -82,6 +82,13 @@ typecheck: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plan.py
 	$(PY) benchmarks/bench_servo.py
+
+## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
+bench-accuracy: $(STAMP)
+	$(PY) benchmarks/bench_markers.py
+	$(PY) benchmarks/bench_noise.py
+	$(PY) benchmarks/learning_motions.py
+	$(PY) benchmarks/compare_centres.py
 
 clean:
 	rm -rf $(VENV) $(OUT)
