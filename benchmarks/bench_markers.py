@@ -43,14 +43,7 @@ def main() -> None:
     )
     ids = scene.feature_ids()
     truth = simulate_images(K, bTc, poses, scene.model_points())
-    by_id = {t.id: t for t in scene.markers.tags}
-    models = tag_models(
-        ids,
-        scene.model_points(),
-        np.array([by_id[int(i)].normal for i in ids]),
-        np.array([by_id[int(i)].up for i in ids]),
-        scene.markers.size_m,
-    )
+    models = tag_models(ids, scene.model_points(), *scene.tag_axes(), scene.markers.size_m)
     background = scene.imaging.background_grey if scene.imaging else 128
     t0 = time.perf_counter()
     irradiance = {

@@ -126,15 +126,8 @@ def test_workcell_scene_keeps_its_promises() -> None:
     robot_through_poses(
         np.asarray(scene.robot.q_initial), poses, scene.robot.limits()
     )  # raises if not
-    by_id = {t.id: t for t in scene.markers.tags}
     ids = scene.feature_ids()
-    models = tag_models(
-        ids,
-        scene.model_points(),
-        np.array([by_id[int(i)].normal for i in ids]),
-        np.array([by_id[int(i)].up for i in ids]),
-        scene.markers.size_m,
-    )
+    models = tag_models(ids, scene.model_points(), *scene.tag_axes(), scene.markers.size_m)
     for bTe in poses.values():
         views = tag_views(np.asarray(scene.camera.K), scene.camera.pose.matrix(), bTe, models)
         assert visibility_problems(1280, 1024, views, margin_px=20.0) == []

@@ -152,15 +152,8 @@ def render_learning(
                 scn.robot.remove_pedestal,
             )
         markers = scn.markers
-        by_id = {t.id: t for t in markers.tags}
         ids = scn.feature_ids()
-        models = tag_models(
-            ids,
-            scn.model_points(),
-            np.array([by_id[int(i)].normal for i in ids]),
-            np.array([by_id[int(i)].up for i in ids]),
-            markers.size_m,
-        )
+        models = tag_models(ids, scn.model_points(), *scn.tag_axes(), markers.size_m)
         imaging = scn.imaging
         K = np.asarray(cam.K, dtype=float)
         bTc = cam.pose.matrix()

@@ -211,6 +211,17 @@ class Scene(Model):
         """(N,) feature ids in file order."""
         return np.array([f.id for f in self.features], dtype=int)
 
+    def tag_axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) tag normals and up directions in feature order (the scene must have markers)."""
+        if self.markers is None:
+            msg = "scene has no markers"
+            raise ValueError(msg)
+        by_id = {t.id: t for t in self.markers.tags}
+        ids = self.feature_ids()
+        normals = np.array([by_id[int(i)].normal for i in ids], dtype=float)
+        ups = np.array([by_id[int(i)].up for i in ids], dtype=float)
+        return normals, ups
+
     def model_points(self) -> np.ndarray:
         """(N, 3) feature positions in the end-effector frame."""
         return np.array([f.position for f in self.features], dtype=float)
