@@ -142,6 +142,34 @@ def usable_images(
     }
 
 
+def _symmetric_basis() -> list[np.ndarray]:
+    """The six unit symmetric 3x3 matrices, in ``triu_indices`` order."""
+    iu = np.triu_indices(3)
+    basis = []
+    for k in range(6):
+        E = np.zeros((3, 3))
+        E[iu[0][k], iu[1][k]] = E[iu[1][k], iu[0][k]] = 1.0
+        basis.append(E)
+    return basis
+
+
+_SYMMETRIC_BASIS = _symmetric_basis()
+
+
+def _conic_constraints(G: np.ndarray) -> np.ndarray:
+    """(6, 6) linear map of ``ω``'s six entries to the upper triangle of ``G ω G^T - ω``."""
+    iu = np.triu_indices(3)
+    return np.column_stack([(G @ E @ G.T - E)[iu] for E in _SYMMETRIC_BASIS])
+
+
+def _symmetric(v: np.ndarray) -> np.ndarray:
+    """The symmetric 3x3 matrix with the six entries ``v`` (``triu_indices`` order)."""
+    out: np.ndarray = sum(
+        (c * E for c, E in zip(v, _SYMMETRIC_BASIS, strict=True)), np.zeros((3, 3))
+    )
+    return out
+
+
 def absolute_conic(Gs: list[np.ndarray]) -> np.ndarray:
     """``ω = M M^T`` from ``G ω G^T = ω`` for every projective rotation ``G = M R M^-1``.
 
@@ -154,17 +182,9 @@ def absolute_conic(Gs: list[np.ndarray]) -> np.ndarray:
     Raises:
         DegenerateGeometryError: no positive definite solution.
     """
-    iu = np.triu_indices(3)
-    basis = []
-    for k in range(6):
-        E = np.zeros((3, 3))
-        E[iu[0][k], iu[1][k]] = E[iu[1][k], iu[0][k]] = 1.0
-        basis.append(E)
-    A = np.vstack([np.column_stack([(G @ E @ G.T - E)[iu] for E in basis]) for G in Gs])
+    A = np.vstack([_conic_constraints(G) for G in Gs])
     _, _, Vt = np.linalg.svd(A)
-
-    def sym(v: np.ndarray) -> np.ndarray:
-        return sum((c * E for c, E in zip(v, basis, strict=True)), np.zeros((3, 3)))
+    sym = _symmetric
 
     def conditioning(omega: np.ndarray) -> float:
         lam = np.linalg.eigvalsh(omega)
@@ -198,18 +218,10 @@ def conic_pencil(G: np.ndarray, samples: int = 36) -> list[np.ndarray]:
     Used as candidate cameras when the projective rotations disagree (one of them
     badly estimated): each is judged by the reprojection of the rigid model it gives.
     """
-    iu = np.triu_indices(3)
-    basis = []
-    for k in range(6):
-        E = np.zeros((3, 3))
-        E[iu[0][k], iu[1][k]] = E[iu[1][k], iu[0][k]] = 1.0
-        basis.append(E)
-    A = np.column_stack([(G @ E @ G.T - E)[iu] for E in basis])
-    Vt = np.linalg.svd(A)[2]
+    Vt = np.linalg.svd(_conic_constraints(G))[2]
     out = []
     for a in np.linspace(0.0, 2 * np.pi, samples, endpoint=False):
-        v = np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2]
-        omega = sum((c * E for c, E in zip(v, basis, strict=True)), np.zeros((3, 3)))
+        omega = _symmetric(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2])
         lam = np.linalg.eigvalsh(omega)
         if lam[0] > MIN_CONIC_EIGENVALUE * lam[-1] > 0:
             out.append(omega)
