@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
+from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
 from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
 from vplan_cli.io.files import read_model
@@ -43,18 +43,8 @@ def main() -> None:
     print(f"{'centre':<10}{'reconstruct':>14}{'plan':>12}{'total':>12}")
     for center in ("centroid", "origin", "paper"):
         rec = reconstruct(images, center)  # type: ignore[arg-type]
-        args = (
-            rec.G01,
-            rec.g0,
-            rec.g01,
-            rec.initial_points,
-            rec.initial_depths,
-            sigmas,
-            rec.normalisation,
-            rec.desired_points,
-        )
         t_rec = best_of(lambda c=center: reconstruct(images, c))  # type: ignore[misc]
-        t_plan = best_of(lambda a=args: plan_image_trajectory(*a))  # type: ignore[misc]
+        t_plan = best_of(lambda r=rec: plan_reconstruction(r, sigmas))  # type: ignore[misc]
         print(
             f"{center:<10}{t_rec * 1e3:>11.3f} ms{t_plan * 1e3:>9.3f} ms{(t_rec + t_plan) * 1e3:>9.3f} ms"
         )
