@@ -423,8 +423,10 @@ def axes_intersection(
     return np.linalg.solve(W, np.linalg.solve(M, rhs)) + mean, float(lam[0])
 
 
-def _check_geodesic_exists(G01: np.ndarray) -> None:
+def _check_geodesic_exists(G01: np.ndarray) -> np.ndarray:
     """Refuse a ``G01`` with negative real eigenvalues: it is not similar to a rotation.
+
+    Returns the eigenvalues.
 
     A rotation by θ has eigenvalues ``1, e^{±jθ}``; noise can turn the pair into two real
     numbers. Positive ones still have the principal power of eq. (28); negative ones
@@ -441,6 +443,7 @@ def _check_geodesic_exists(G01: np.ndarray) -> None:
             "--refine, larger learning motions or more features)"
         )
         raise DegenerateGeometryError(msg)
+    return eig
 
 
 # --------------------------------------------------------------------------- the whole of §2.1–2.3
@@ -495,7 +498,7 @@ def reconstruct(
 
     G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")
     fits["desired"] = LinearFit(s1, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv))
-    _check_geodesic_exists(G01)
+    eig = _check_geodesic_exists(G01)
 
     rotations: dict[str, RotationEstimate] = {}
     for role in ("rotated", "rotated2"):
@@ -514,7 +517,6 @@ def reconstruct(
     # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
     g_bar01 = b01 + G01 @ g0
     g01 = g_bar01 - g0
-    eig = np.linalg.eigvals(G01)
     theta = _rotation_angle_from_eigenvalues(eig)
     return ProjectiveReconstruction(
         ids=ids,
