@@ -16,7 +16,7 @@ from spatialmath import SE3
 
 from vplan_cli.core.geometry import orthonormalise
 
-PEDESTAL = 0.6718  # NOTES.md: the 1996 MATLAB model has no pedestal
+PEDESTAL = 0.6718  # docs/pitfalls.md: the 1996 MATLAB model has no pedestal
 
 puma = rtb.models.DH.Puma560()
 puma.base = SE3(0, 0, -PEDESTAL)

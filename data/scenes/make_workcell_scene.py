@@ -1,6 +1,6 @@
 """Regenerate data/scenes/workcell.json: a realistic cell that runs through rendered images.
 
-A PUMA560 (pedestal removed, NOTES.md) carries a stepped fixture of eight AprilTag 36h11
+A PUMA560 (pedestal removed, docs/pitfalls.md) carries a stepped fixture of eight AprilTag 36h11
 tags (ids 0..7) on its flange; a 1280x1024 camera on a stand looks at it from 1.1 m.
 The script checks what the scene promises: every learning pose reachable, every tag
 inside the image, facing the camera and clear of the others, in every learning image.

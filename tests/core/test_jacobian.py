@@ -30,7 +30,7 @@ K = np.asarray(SCENE.camera.K, dtype=float)
 bTc = SCENE.camera.pose.matrix()
 POINTS = SCENE.model_points()
 ROBOT = puma560()
-Q_DESIRED = np.array([1.891, 2.686, -0.754, 1.453, -1.401, -0.869])  # ikine 'lun' (NOTES.md)
+Q_DESIRED = np.array([1.891, 2.686, -0.754, 1.453, -1.401, -0.869])  # ikine 'lun' (docs/pitfalls.md)
 
 intrinsics = st.tuples(
     st.floats(300, 1500),
@@ -124,7 +124,7 @@ def test_image_jacobian_maps_the_camera_twist(K_, seed) -> None:  # type: ignore
 
 
 def test_the_papers_printed_v_rows_are_a_typo() -> None:
-    """The printed ``J_img,v`` repeats ``k1``: its v rows miss the true motion (NOTES.md)."""
+    """The printed ``J_img,v`` repeats ``k1``: its v rows miss the true motion (docs/pitfalls.md)."""
     rng = np.random.default_rng(3)
     X = rng.uniform([-1, -1, 1], [1, 1, 4], (4, 3))
     twist = rng.normal(size=6)

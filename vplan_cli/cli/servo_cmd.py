@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from vplan_cli.io.trajectory import Trajectory
 
 EXIT_NOT_CONVERGED = 3
-"""CONTRACT.md: the run ended without converging; log and summary are written."""
+"""docs/contract.md: the run ended without converging; log and summary are written."""
 
 
 class InverseChoice(StrEnum):

@@ -3,7 +3,7 @@
 Frames: ``b`` the robot base, ``c`` the camera, ``e`` the end-effector. The chain is
 ``ḟ = J_img J_cst J_s(q) q̇`` (eq. 35–44) where
 
-- ``J_img`` (eq. 35, and the ``v`` rows with ``k2`` where the paper prints ``k1``, NOTES.md)
+- ``J_img`` (eq. 35, and the ``v`` rows with ``k2`` where the paper prints ``k1``, docs/pitfalls.md)
   maps the camera-frame twist ``[cV; cΩ]`` to pixel velocities;
 - ``J_cst`` (eq. 36) maps a base-frame twist to the camera frame;
 - ``J_s(q)`` is the manipulator Jacobian of eq. (38) *as eq. (33) needs it*: eq. (33)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 PEDESTAL_M = 0.6718
-"""``d1`` of ``models.DH.Puma560``: absent from the 1996 MATLAB model the paper used (NOTES.md)."""
+"""``d1`` of ``models.DH.Puma560``: absent from the 1996 MATLAB model the paper used (docs/pitfalls.md)."""
 
 
 class Manipulator:
@@ -96,7 +96,7 @@ def _fast_calls(
 
 def puma560(remove_pedestal: bool = True) -> Manipulator:
     """roboticstoolbox's ``models.DH.Puma560``; with ``remove_pedestal`` the base is shifted
-    down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0`` (NOTES.md).
+    down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0`` (docs/pitfalls.md).
     """
     import roboticstoolbox as rtb
     from spatialmath import SE3

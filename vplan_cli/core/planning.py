@@ -16,7 +16,7 @@ EIG_COND_MAX = 1e8
 
 
 def sigmas_for(points: int) -> np.ndarray:
-    """σ = step / (N + 1) for steps 0..N+1 (``--points N``, CONTRACT.md)."""
+    """σ = step / (N + 1) for steps 0..N+1 (``--points N``, docs/contract.md)."""
     if points < 0:
         msg = f"--points must be >= 0, got {points}"
         raise ValueError(msg)

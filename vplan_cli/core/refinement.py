@@ -1,7 +1,7 @@
 """Maximum-likelihood refinement of the projective reconstruction over the rigid model.
 
 The linear steps of §2.1–2.3 fit every image on its own, by algebraic SVD fits;
-under pixel noise they are badly conditioned (NOTES.md, Noise). Here all images
+under pixel noise they are badly conditioned (docs/pitfalls.md, Noise). Here all images
 are fitted at once by the rigid model they come from, minimising the pixel
 reprojection error (maximum likelihood under isotropic Gaussian pixel noise):
 

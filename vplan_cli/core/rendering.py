@@ -299,7 +299,7 @@ def visibility_problems(
 
 
 PUMA560_PEDESTAL_M = 0.6718
-"""d1 of roboticstoolbox's Puma560, absent from the 1996 MATLAB model of the paper (NOTES.md)."""
+"""d1 of roboticstoolbox's Puma560, absent from the 1996 MATLAB model of the paper (docs/pitfalls.md)."""
 
 PUMA560_CONFIGS = tuple(a + b + c for a in "lr" for b in "ud" for c in "nf")
 

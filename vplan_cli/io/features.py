@@ -1,4 +1,4 @@
-"""The features file: image points of each learning image, by feature id (CONTRACT.md)."""
+"""The features file: image points of each learning image, by feature id (docs/contract.md)."""
 
 from __future__ import annotations
 

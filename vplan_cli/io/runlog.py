@@ -1,4 +1,4 @@
-"""The bag log of a servo run (CONTRACT.md): the writer (``runlog_reader`` reads it back).
+"""The bag log of a servo run (docs/contract.md): the writer (``runlog_reader`` reads it back).
 
 The kind of bag follows the output name: ``*.bag`` a ROS1 bag; ``*.mcap`` a bare ROS2
 mcap file (the storage file of a rosbag2 bag, readable by rosbags and by the ``mcap``
@@ -45,7 +45,7 @@ BagKind = Literal["ros1", "mcap-file", "ros2-dir"]
 
 
 def bag_kind(path: Path) -> BagKind:
-    """The bag format a log path names (CONTRACT.md: by the name)."""
+    """The bag format a log path names (docs/contract.md: by the name)."""
     if path.suffix == ".bag":
         return "ros1"
     if path.suffix == ".mcap":

@@ -1,6 +1,6 @@
 """Read the bag log of a ``vplan servo`` run into arrays, one :class:`Series` per topic.
 
-The log (CONTRACT.md, "Bag log of a servo run") is a ROS1 bag (``*.bag``), a ROS2 bag
+The log (docs/contract.md, "Bag log of a servo run") is a ROS1 bag (``*.bag``), a ROS2 bag
 directory (mcap or sqlite3 storage) or a bare ROS2 storage file (``*.mcap``, ``*.db3``),
 with these topics on one simulated clock:
 

@@ -80,7 +80,7 @@ class Robot(Model):
     remove_pedestal: bool = Field(
         True,
         description="shift the base down by d1 so that the model matches the 1996 MATLAB "
-        "toolbox used by the paper (NOTES.md)",
+        "toolbox used by the paper (docs/pitfalls.md)",
     )
     q_initial: Annotated[list[FiniteFloat], Field(min_length=6, max_length=6)] = Field(
         description="initial joints, rad"
@@ -133,7 +133,7 @@ class Tag(Model):
 
 
 class Markers(Model):
-    """Fiducials that let a scene be rendered as images (AprilTag 36h11, CONTRACT.md)."""
+    """Fiducials that let a scene be rendered as images (AprilTag 36h11, docs/contract.md)."""
 
     dictionary: Literal["apriltag_36h11"] = "apriltag_36h11"
     size_m: Annotated[float, Field(gt=0)] = Field(

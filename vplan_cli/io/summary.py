@@ -1,4 +1,4 @@
-"""The summary of a servo run (CONTRACT.md, "Servo summary")."""
+"""The summary of a servo run (docs/contract.md, "Servo summary")."""
 
 from __future__ import annotations
 
