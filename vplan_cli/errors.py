@@ -7,9 +7,13 @@ them to ``error: <source>: <message>`` and the exit code in one place.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import warnings
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+Warn = Callable[[str], None]
+"""Where a library function sends a warning (one line of text); see :func:`warner`."""
 
 
 class VplanError(Exception):
@@ -53,3 +57,31 @@ def about(source: str | Path) -> Iterator[None]:
         if err.source is None:
             err.source = str(source)
         raise
+
+
+@contextmanager
+def within(label: str) -> Iterator[None]:
+    """Prefix ``label: `` to the message of any :class:`VplanError` raised inside that names no
+    source (an outer :func:`about` then names the file: ``file: label: message``)."""
+    try:
+        yield
+    except VplanError as err:
+        if err.source is None:
+            err.message = f"{label}: {err.message}"
+            err.args = (err.message,)
+        raise
+
+
+class VplanWarning(UserWarning):
+    """A problem a library function reports without failing (the CLI prints ``warning: ...``)."""
+
+
+def warner(warn: Warn | None) -> Warn:
+    """``warn`` itself, or by default one that issues a :class:`VplanWarning`."""
+    if warn is not None:
+        return warn
+
+    def issue(text: str) -> None:
+        warnings.warn(text, VplanWarning, stacklevel=3)
+
+    return issue

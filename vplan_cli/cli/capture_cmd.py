@@ -2,7 +2,7 @@
 
 ``capture`` picks learning frames out of a recorded bag into ``DIR/capture.json`` + images;
 ``extract`` finds the AprilTag centres in them (a features file); ``simulate`` calls
-:func:`render_learning` to render the frames of a scene with markers (and record a bag).
+:func:`write_rendered` to write the frames rendered from a scene with markers (and a bag).
 """
 
 from __future__ import annotations
@@ -16,19 +16,11 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from vplan_cli.errors import InputError, UsageError, about
+from vplan_cli.errors import UsageError, about
 
 if TYPE_CHECKING:
-    import numpy as np
-
-    from vplan_cli.io.imagebag import Progress
-    from vplan_cli.io.scene import Scene
-
-SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000
-"""Header stamp of the first simulated frame."""
-
-SIM_PERIOD_NS = 2_000_000_000
-"""Time between simulated frames in a recorded bag (2 s: the robot moving between poses)."""
+    from vplan_cli.io.imagebag import BagStorage, Progress
+    from vplan_cli.pipeline import RenderedLearning
 
 
 class BagStorageChoice(StrEnum):
@@ -86,142 +78,34 @@ def _progress_bar(description: str) -> Iterator[Progress]:
 # simulate: the image path
 
 
-def render_learning(
+def write_rendered(
     scene_path: Path,
-    scn: Scene,
-    poses: dict[str, np.ndarray],
+    rendered: RenderedLearning,
     out: Path,
-    seed: int,
     bag: Path | None,
-    bag_storage: str | None,
+    storage: BagStorage | None,
 ) -> list[str]:
-    """Render the learning images of a scene with markers; write them, capture.json, the bag.
-
-    The simulated robot is moved through the learning poses first (every pose must be
-    reachable within the joint limits); the joints are kept in capture.json.
-
-    A tag not wholly inside the image, or overlapping another, is a warning on stderr (the
-    images are still written: ``vplan extract`` will then name the missing tags).
+    """Write the rendered images, capture.json and the bag of ``vplan simulate``; warn.
 
     Returns:
-        Report lines for the user (empty when the scene has no markers and no bag was asked).
-
-    Raises:
-        InputError: ``--bag`` for a scene without markers, no sensor size, ``q_initial``
-            not at the initial pose, a pose out of reach, a tag behind the camera or
-            showing its back.
-        UsageError: ``--bag-storage`` without ``--bag``.
+        Report lines for the user.
     """
-    import numpy as np
+    from vplan_cli.io.capture import write_capture
+    from vplan_cli.io.imagebag import IMAGE_TOPIC, write_image_bag
 
-    from vplan_cli.core.rendering import (
-        render_tags,
-        robot_through_poses,
-        sensor_image,
-        tag_models,
-        tag_views,
-        visibility_problems,
-    )
-    from vplan_cli.io.capture import (
-        CapturedImage,
-        CaptureSource,
-        capture_of,
-        encode_png,
-        write_capture,
-    )
-    from vplan_cli.io.imagebag import IMAGE_TOPIC, Frame, storage_for, write_image_bag
-
-    if bag is None and bag_storage is not None:
-        raise UsageError("needs --bag", "--bag-storage")
-    if scn.markers is None:
-        if bag is not None:
-            msg = f"scene {scn.name!r} has no markers: no images to record (only features.json)"
-            raise InputError(msg, "--bag")
-        return []
-    storage = storage_for(bag, bag_storage) if bag is not None else None
-    cam = scn.camera
-    with about(scene_path):
-        if cam.width is None or cam.height is None:
-            raise InputError("camera.width and camera.height are needed to render the markers")
-        joints: dict[str, np.ndarray] = {}
-        if scn.robot is not None:
-            joints = robot_through_poses(
-                np.asarray(scn.robot.q_initial),
-                poses,
-                scn.robot.limits(),
-                scn.robot.remove_pedestal,
-            )
-        markers = scn.markers
-        ids = scn.feature_ids()
-        models = tag_models(ids, scn.model_points(), *scn.tag_axes(), markers.size_m)
-        imaging = scn.imaging
-        K = np.asarray(cam.K, dtype=float)
-        bTc = cam.pose.matrix()
-        rng = np.random.default_rng([seed, 1])
-        images: dict[str, np.ndarray] = {}
-        warnings: list[str] = []
-        for role, bTe in poses.items():
-            with about(f"{scene_path}: image {role}"):
-                views = tag_views(K, bTc, bTe, models, markers.quiet_zone_cells)
-            warnings += [
-                f"{scene_path}: image {role}: {p}"
-                for p in visibility_problems(cam.width, cam.height, views)
-            ]
-            irradiance = render_tags(
-                cam.width,
-                cam.height,
-                views,
-                imaging.background_grey if imaging else 128,
-                imaging.supersample if imaging else 8,
-            )
-            images[role] = sensor_image(
-                irradiance,
-                imaging.blur_px if imaging else 0.0,
-                imaging.noise_grey if imaging else 0.0,
-                rng,
-            )
-    stamps = {role: SIM_EPOCH_NS + k * SIM_PERIOD_NS for k, role in enumerate(images)}
     if bag is not None:
         assert storage is not None
-        frames = [
-            Frame(image=img, stamp_ns=stamps[role], sensor_size=(cam.width, cam.height), K=K)
-            for role, img in images.items()
-        ]
-        write_image_bag(bag, frames, storage)
-    entries = {
-        role: CapturedImage(
-            file=f"{role}.png",
-            width=cam.width,
-            height=cam.height,
-            encoding="mono8",
-            index=k,
-            stamp_ns=stamps[role],
-            bag_time_s=(stamps[role] - SIM_EPOCH_NS) / 1e9,
-            joints=joints[role].tolist() if role in joints else None,
-        )
-        for k, role in enumerate(images)
-    }
-    source = CaptureSource(
-        kind="simulation",
-        scene=str(scene_path),
-        bag=None if bag is None else str(bag),
-        storage=storage,
-        topic=IMAGE_TOPIC if bag is not None else None,
-        message_type="sensor_msgs/msg/Image" if bag is not None else None,
-    )
-    target = write_capture(
-        out,
-        capture_of(entries, source),
-        {e.file: encode_png(images[r]) for r, e in entries.items()},
-    )
-    for text in warnings:
-        _warn(text)
+        write_image_bag(bag, rendered.frames(), storage)
+    target = write_capture(out, rendered.capture(scene_path, bag, storage), rendered.png_files())
+    for text in rendered.warnings:
+        _warn(f"{scene_path}: {text}")
+    roles = list(rendered.images)
     lines = [
-        f"wrote {target}: {len(images)} rendered {cam.width}x{cam.height} images "
-        f"({', '.join(images)})"
+        f"wrote {target}: {len(roles)} rendered {rendered.width}x{rendered.height} images "
+        f"({', '.join(roles)})"
     ]
     if bag is not None:
-        spec = " ".join(f"--frame {role}={k}" for k, role in enumerate(images))
+        spec = " ".join(f"--frame {role}={k}" for k, role in enumerate(roles))
         lines.append(
             f"wrote {bag} ({storage}): {IMAGE_TOPIC} (Image), {IMAGE_TOPIC}/compressed (png), "
             f"/camera/camera_info; capture with: {spec}"
@@ -291,64 +175,20 @@ def capture(
     ] = None,
 ) -> None:
     """Pick the learning frames out of a recorded bag: DIR/<role>.png|jpg + DIR/capture.json."""
-    from vplan_cli.io.capture import (
-        CameraRecord,
-        CapturedImage,
-        CaptureSource,
-        Roi,
-        capture_of,
-        encode_png,
-        write_capture,
-    )
-    from vplan_cli.io.imagebag import FrameSpec, read_bag_frames
+    from vplan_cli.io.capture import write_capture
+    from vplan_cli.io.imagebag import FrameSpec
+    from vplan_cli.pipeline import capture as run
 
     specs = {
         role: spec for role, spec in _parse_frames(frame).items() if isinstance(spec, FrameSpec)
     }
     with _progress_bar(f"reading {bag.name}") as progress:
-        read = read_bag_frames(bag, topic, specs, camera_info, progress)
-    entries = {}
-    files = {}
-    for role, got in read.frames.items():
-        if got.encoded is not None:
-            name = f"{role}.{'png' if got.encoding == 'png' else 'jpg'}"
-            files[name] = got.encoded
-        else:
-            name = f"{role}.png"
-            files[name] = encode_png(got.image)
-        cam = got.camera
-        entries[role] = CapturedImage(
-            file=name,
-            width=int(got.image.shape[1]),
-            height=int(got.image.shape[0]),
-            encoding=got.encoding,
-            roi=Roi(x_offset=got.roi_offset[0], y_offset=got.roi_offset[1]),
-            index=got.index,
-            stamp_ns=got.stamp_ns,
-            bag_time_s=got.bag_time_s,
-            camera=None
-            if cam is None
-            else CameraRecord(
-                width=cam.width,
-                height=cam.height,
-                K=None if cam.K is None else cam.K.tolist(),
-                distortion_model=cam.distortion_model,
-                D=list(cam.D),
-                frame_id=cam.frame_id,
-            ),
-        )
-    source = CaptureSource(
-        kind="bag",
-        bag=str(bag),
-        storage=read.storage,
-        topic=topic,
-        message_type=read.message_type,
-        camera_info_topic=camera_info,
-    )
-    target = write_capture(out, capture_of(entries, source), files)
+        got = run(bag, topic, specs, camera_info, progress)
+    target = write_capture(out, got.capture, got.files)
+    read = got.read
     picked = ", ".join(f"{r}=#{f.index} @{f.bag_time_s:.3f}s" for r, f in read.frames.items())
     typer.echo(
-        f"wrote {target}: {len(entries)} frames of {read.message_count} on {topic} "
+        f"wrote {target}: {len(got.files)} frames of {read.message_count} on {topic} "
         f"({read.storage}): {picked}"
     )
 
@@ -379,54 +219,25 @@ def extract(
     ] = RefinementChoice.edges,
 ) -> None:
     """Find the AprilTag 36h11 centres (diagonal intersections) in every image: a features file."""
-    import numpy as np
-
-    from vplan_cli.core.detection import detect_tags, to_grey
-    from vplan_cli.io.capture import load_image, read_capture
-    from vplan_cli.io.features import Features, ImageFeatures, Images
+    from vplan_cli.io.capture import read_capture
     from vplan_cli.io.files import write_model
+    from vplan_cli.pipeline import extract as run
+    from vplan_cli.pipeline import load_images
 
     cap = read_capture(capture_file)
-    centres: dict[str, dict[int, np.ndarray]] = {}
-    for role, entry in cap.roles().items():
-        image = load_image(capture_file, role, entry)
-        with about(capture_file):
-            found = detect_tags(to_grey(image), refine.value)
-        if found.duplicates:
-            dup = list(found.duplicates)
-            msg = f"images.{role} ({entry.file}): tag ids {dup} detected more than once"
-            raise InputError(msg, capture_file)
-        if not found.corners:
-            raise InputError(
-                f"images.{role} ({entry.file}): no AprilTag 36h11 tag found", capture_file
-            )
-        offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
-        with about(capture_file):
-            centres[role] = {i: c + offset for i, c in found.centres().items()}
-    every = set().union(*(set(c) for c in centres.values()))
-    missing = {role: sorted(every - set(c)) for role, c in centres.items() if every - set(c)}
-    if missing:
-        files = cap.roles()
-        listing = "; ".join(f"{files[r].file} ({r}) lacks ids {ids}" for r, ids in missing.items())
-        if not allow_missing:
-            raise InputError(
-                f"tags not found in every image: {listing} (--allow-missing drops them)",
-                capture_file,
-            )
-        dropped = sorted(set().union(*(set(v) for v in missing.values())))
-        _warn(f"{capture_file}: dropped tags {dropped} from every image: {listing}")
-        centres = {r: {i: p for i, p in c.items() if i not in dropped} for r, c in centres.items()}
-    ids = np.array(sorted(every - {i for v in missing.values() for i in v}), dtype=int)
-    if ids.size == 0:
-        raise InputError("no tag is found in every image", capture_file)
-    images = Images(
-        **{
-            r: ImageFeatures.from_arrays(ids, np.array([c[int(i)] for i in ids]))
-            for r, c in centres.items()
-        }
-    )
-    write_model(out, Features(images=images))
+    with about(capture_file):
+        images = load_images(capture_file, cap)
+        found = run(
+            cap,
+            images,
+            refine.value,
+            allow_missing,
+            warn=lambda text: _warn(f"{capture_file}: {text}"),
+        )
+    write_model(out, found.features)
+    ids = found.ids
+    roles = list(found.features.roles())
     typer.echo(
-        f"wrote {out}: {len(ids)} tags (ids {ids.tolist()}) in {len(centres)} images "
-        f"({', '.join(centres)})"
+        f"wrote {out}: {len(ids)} tags (ids {ids.tolist()}) in {len(roles)} images "
+        f"({', '.join(roles)})"
     )

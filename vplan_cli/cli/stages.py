@@ -8,8 +8,8 @@ from typing import Annotated
 
 import typer
 
-from vplan_cli.cli.capture_cmd import BagStorageChoice, render_learning
-from vplan_cli.errors import UsageError, about
+from vplan_cli.cli.capture_cmd import BagStorageChoice
+from vplan_cli.errors import InputError, UsageError, about
 
 
 class CenterChoice(StrEnum):
@@ -44,35 +44,35 @@ def simulate(
     """
     import numpy as np
 
-    from vplan_cli.core.simulation import learning_poses, simulate_images
-    from vplan_cli.io.features import Features, ImageFeatures, Images
+    from vplan_cli.cli.capture_cmd import write_rendered
     from vplan_cli.io.files import read_model, write_model
-    from vplan_cli.io.scene import Scene, learning_motions
+    from vplan_cli.io.imagebag import storage_for
+    from vplan_cli.io.scene import Scene
+    from vplan_cli.pipeline import simulate as run
 
     if noise < 0 or not np.isfinite(noise):
         raise UsageError(f"must be a finite number >= 0, got {noise}", "--noise")
     scn = read_model(scene, Scene)
-    with about(scene):
-        K = np.asarray(scn.camera.K, dtype=float)
-        poses = learning_poses(
-            scn.initial_pose.matrix(), scn.desired_pose.matrix(), learning_motions(scn)
-        )
-        uv = simulate_images(
-            K,
-            scn.camera.pose.matrix(),
-            poses,
-            scn.model_points(),
-            noise,
-            np.random.default_rng(seed),
-        )
-    rendered = render_learning(
-        scene, scn, poses, out, seed, bag, None if bag_storage is None else bag_storage.value
+    if bag is None and bag_storage is not None:
+        raise UsageError("needs --bag", "--bag-storage")
+    if bag is not None and scn.markers is None:
+        msg = f"scene {scn.name!r} has no markers: no images to record (only features.json)"
+        raise InputError(msg, "--bag")
+    storage = (
+        None
+        if bag is None
+        else storage_for(bag, None if bag_storage is None else bag_storage.value)
     )
-    ids = scn.feature_ids()
-    images = Images(**{role: ImageFeatures.from_arrays(ids, pts) for role, pts in uv.items()})
+    with about(scene):
+        sim = run(scn, noise, seed, warn=lambda _text: None)  # warned after writing
+    rendered = (
+        [] if sim.rendered is None else write_rendered(scene, sim.rendered, out, bag, storage)
+    )
+    roles = list(sim.features.roles())
     target = out / "features.json"
-    write_model(target, Features(images=images))
-    typer.echo(f"wrote {target}: {len(ids)} features in {len(uv)} images ({', '.join(uv)})")
+    write_model(target, sim.features)
+    n = len(sim.features.images.initial.points)
+    typer.echo(f"wrote {target}: {n} features in {len(roles)} images ({', '.join(roles)})")
     for line in rendered:
         typer.echo(line)
 
@@ -99,25 +99,15 @@ def reconstruct(
     ] = False,
 ) -> None:
     """Recover the projective motion parameters (paper §2.1-2.3) into a params file."""
-    from vplan_cli.core.reconstruction import reconstruct as run
     from vplan_cli.io.features import Features
     from vplan_cli.io.files import read_model, write_model
-    from vplan_cli.io.params import Params, RefinementReport
+    from vplan_cli.pipeline import reconstruct as run
 
     feats = read_model(features, Features)
-    images = {role: img.as_dict() for role, img in feats.roles().items()}
     with about(features):
-        rec = run(images, center.value)
-        report = None
-        if refine:
-            from vplan_cli.core.refinement import refine_reconstruction, usable_images
-
-            rec, report = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
-    params = Params.of(rec)
-    if report is not None:
-        summary = RefinementReport.of(report)
-        params = params.model_copy(update={"refined": True, "refinement": summary})
+        params = run(feats, center.value, refine)
     write_model(out, params)
+    report = params.refinement
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)
     refined = (
         ""
@@ -138,26 +128,20 @@ def plan(
     out: Annotated[Path, typer.Option("--out", help="Trajectory CSV to write.")],
 ) -> None:
     """Plan an image trajectory (eq. 14, 17, 28, 29) into a CSV."""
-    import numpy as np
-
-    from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
     from vplan_cli.io.files import read_model
     from vplan_cli.io.params import Params
-    from vplan_cli.io.trajectory import Trajectory, write_trajectory
+    from vplan_cli.io.trajectory import write_trajectory
+    from vplan_cli.pipeline import plan as run
 
     if points < 0:
         raise UsageError(f"must be >= 0, got {points}", "--points")
     prm = read_model(params, Params)
-    sigmas = sigmas_for(points)
     with about(params):
-        planned = plan_image_trajectory(sigmas=sigmas, **prm.arrays())
-    ids = np.asarray(prm.ids)
-    write_trajectory(
-        out, Trajectory(sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2])
-    )
-    span = planned[..., :2].reshape(-1, 2)
+        traj = run(prm, points)
+    write_trajectory(out, traj)
+    span = traj.uv.reshape(-1, 2)
     typer.echo(
-        f"wrote {out}: {len(sigmas)} steps x {len(ids)} features, rotation "
+        f"wrote {out}: {len(traj.sigmas)} steps x {len(traj.ids)} features, rotation "
         f"{prm.rotation_angle_deg:.2f} deg about the {prm.center} centre, image span "
         f"u [{span[:, 0].min():.1f}, {span[:, 0].max():.1f}] "
         f"v [{span[:, 1].min():.1f}, {span[:, 1].max():.1f}] px"

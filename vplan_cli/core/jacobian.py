@@ -19,6 +19,8 @@ per-equation functions below it are the literal transcription (used by tests).
 
 from __future__ import annotations
 
+from enum import StrEnum
+
 import numpy as np
 
 from vplan_cli.core.geometry import homogeneous, invert, rotation_matrix, skew
@@ -146,6 +148,35 @@ class FeatureJacobian:
         abg = (p1z @ (self._C @ J0).reshape(4, 3 * n)).reshape(N, 3, n)
         J: np.ndarray = abg[:, :2] - p1z[:, :2, None] * abg[:, 2:]
         return J.reshape(2 * N, n)
+
+
+class JacobianSource(StrEnum):
+    """Which Jacobian the controller uses: the true J (eq. 45) or an estimate (eq. 46)."""
+
+    true = "true"
+    estimated = "estimated"
+
+
+class DepthSource(StrEnum):
+    """The depths ``ẑ`` of the estimated Jacobian (eq. 46).
+
+    ``planned``: the trajectory's scaled depths times :func:`depth_scale`; ``constant``: that
+    scale for every feature; ``true``: the plant's current depths.
+    """
+
+    true = "true"
+    planned = "planned"
+    constant = "constant"
+
+
+def depth_scale(bTc_hat: np.ndarray, bTe: np.ndarray) -> float:
+    """Metres per unit of the plan's scaled depths (mean initial depth 1) for eq. (46).
+
+    The plan knows depths up to scale only; the metric scale is the depth of the
+    end-effector origin ``bTe`` in the estimated camera ``bT̂_c`` (no calibration of the
+    features needed). Not positive when that camera sees the end-effector behind it.
+    """
+    return float((invert(bTc_hat) @ bTe)[2, 3])
 
 
 def perturbed_intrinsics(K: np.ndarray, rel: float) -> np.ndarray:

@@ -1,0 +1,62 @@
+"""The stages of vplan as Python functions: file models in, file models out.
+
+One function per stage, as the ``vplan`` commands run them, without typer and without
+printing (warnings go to a ``warn`` callback, by default a ``VplanWarning``)::
+
+    simulate(scene, noise, seed)              -> Simulation(features, rendered)
+    capture(bag, topic, frames, camera_info)  -> CapturedFrames(capture, files, read)
+    extract(capture, images, refinement)      -> Extraction(features, dropped, missing)
+    reconstruct(features, center, refine)     -> Params
+    plan(params, points)                      -> Trajectory
+    servo(trajectory, scene, settings, estimate) -> ServoResult(run, summary)
+
+Reading and writing the files is the I/O layer's (``vplan_cli.io``: ``read_model``,
+``write_model``, ``read_trajectory``, ...). Errors are the hierarchy of ``vplan_cli.errors``.
+Heavy modules (roboticstoolbox, OpenCV, rosbags) are imported only by the stages that need them.
+"""
+
+from __future__ import annotations
+
+from vplan_cli.pipeline.capturing import CapturedFrames, capture
+from vplan_cli.pipeline.extraction import Extraction, extract, load_images, tag_centres
+from vplan_cli.pipeline.planning import plan
+from vplan_cli.pipeline.reconstruction import reconstruct
+from vplan_cli.pipeline.servoing import (
+    EstimateErrors,
+    ServoResult,
+    ServoSetup,
+    controller_estimate,
+    servo,
+    servo_setup,
+    summarise,
+)
+from vplan_cli.pipeline.simulation import (
+    RenderedLearning,
+    Simulation,
+    learning_poses_of,
+    render_learning,
+    simulate,
+)
+
+__all__ = [
+    "CapturedFrames",
+    "EstimateErrors",
+    "Extraction",
+    "RenderedLearning",
+    "ServoResult",
+    "ServoSetup",
+    "Simulation",
+    "capture",
+    "controller_estimate",
+    "extract",
+    "learning_poses_of",
+    "load_images",
+    "plan",
+    "reconstruct",
+    "render_learning",
+    "servo",
+    "servo_setup",
+    "simulate",
+    "summarise",
+    "tag_centres",
+]

@@ -1,0 +1,102 @@
+"""Stage ``capture``: the learning frames picked out of a recorded camera bag, by role."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from vplan_cli.io.capture import Capture
+    from vplan_cli.io.imagebag import BagRead, FrameSpec, Progress
+
+
+@dataclass(frozen=True)
+class CapturedFrames:
+    """What :func:`capture` picked from a bag.
+
+    Attributes:
+        capture: the capture file (``ROLE.png`` or ``ROLE.jpg`` by role, and the source).
+        files: the encoded image bytes by file name (compressed frames unchanged, raw ones
+            as PNG).
+        read: the frames as read, and what the bag held (storage, message type and count).
+    """
+
+    capture: Capture
+    files: dict[str, bytes]
+    read: BagRead
+
+
+def capture(
+    bag: Path,
+    topic: str,
+    frames: Mapping[str, FrameSpec],
+    camera_info: str | None = None,
+    progress: Progress | None = None,
+) -> CapturedFrames:
+    """Pick one frame per learning role from a bag (one pass over the image topic).
+
+    Args:
+        bag: a ROS1 ``*.bag``, a ROS2 bag directory, or a bare ``*.mcap``/``*.db3``.
+        topic: the image topic (``sensor_msgs/Image`` or ``CompressedImage``).
+        frames: which message for each role (``initial``, ``translated`` and ``desired``
+            are required).
+        camera_info: a CameraInfo topic: the message nearest in time to each frame gives its
+            ROI offsets and is recorded.
+        progress: called as ``progress(done, total)`` while the bag is read.
+
+    Raises:
+        InputError: a missing or unreadable bag or topic, a wrong message type, a frame out
+            of range, bad image data, a required role missing.
+    """
+    from vplan_cli.io.capture import (
+        CameraRecord,
+        CapturedImage,
+        CaptureSource,
+        Roi,
+        capture_of,
+        encode_png,
+    )
+    from vplan_cli.io.imagebag import read_bag_frames
+
+    read = read_bag_frames(bag, topic, frames, camera_info, progress)
+    entries = {}
+    files = {}
+    for role, got in read.frames.items():
+        if got.encoded is not None:
+            name = f"{role}.{'png' if got.encoding == 'png' else 'jpg'}"
+            files[name] = got.encoded
+        else:
+            name = f"{role}.png"
+            files[name] = encode_png(got.image)
+        cam = got.camera
+        entries[role] = CapturedImage(
+            file=name,
+            width=int(got.image.shape[1]),
+            height=int(got.image.shape[0]),
+            encoding=got.encoding,
+            roi=Roi(x_offset=got.roi_offset[0], y_offset=got.roi_offset[1]),
+            index=got.index,
+            stamp_ns=got.stamp_ns,
+            bag_time_s=got.bag_time_s,
+            camera=None
+            if cam is None
+            else CameraRecord(
+                width=cam.width,
+                height=cam.height,
+                K=None if cam.K is None else cam.K.tolist(),
+                distortion_model=cam.distortion_model,
+                D=list(cam.D),
+                frame_id=cam.frame_id,
+            ),
+        )
+    source = CaptureSource(
+        kind="bag",
+        bag=str(bag),
+        storage=read.storage,
+        topic=topic,
+        message_type=read.message_type,
+        camera_info_topic=camera_info,
+    )
+    return CapturedFrames(capture=capture_of(entries, source), files=files, read=read)

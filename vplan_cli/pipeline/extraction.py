@@ -1,0 +1,128 @@
+"""Stage ``extract``: the AprilTag 36h11 centres of the learning images, as a features file.
+
+Each tag's feature point is the intersection of its diagonals (``core/detection.py``); the
+features file keeps only the tags found in every image (the tag-id consensus).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vplan_cli.errors import InputError, Warn, warner
+from vplan_cli.io.features import Features, ImageFeatures, Images
+
+if TYPE_CHECKING:
+    from vplan_cli.core.detection import Refinement
+    from vplan_cli.io.capture import Capture
+
+
+@dataclass(frozen=True)
+class Extraction:
+    """What :func:`extract` found.
+
+    Attributes:
+        features: the centres of the tags found in every image, full-sensor pixels.
+        dropped: ids left out because some image lacks them (only with ``allow_missing``).
+        missing: by role, the ids that image lacks (empty when every tag is everywhere).
+    """
+
+    features: Features
+    dropped: tuple[int, ...] = ()
+    missing: Mapping[str, tuple[int, ...]] | None = None
+
+    @property
+    def ids(self) -> np.ndarray:
+        """(N,) the feature ids, ascending."""
+        return np.array([p.id for p in self.features.images.initial.points], dtype=int)
+
+
+def load_images(capture_file: Path, capture: Capture) -> dict[str, np.ndarray]:
+    """The 8-bit images of a capture by role, read relative to its file.
+
+    Raises:
+        InputError: a missing or unreadable image, or one not the size the capture says.
+    """
+    from vplan_cli.io.capture import load_image
+
+    return {role: load_image(capture_file, role, e) for role, e in capture.roles().items()}
+
+
+def tag_centres(
+    capture: Capture, images: Mapping[str, np.ndarray], refinement: Refinement = "edges"
+) -> dict[str, dict[int, np.ndarray]]:
+    """id -> (2,) full-sensor pixel centre of every tag of every image, by role.
+
+    Raises:
+        InputError: an image without any tag, or with a tag id seen twice.
+    """
+    from vplan_cli.core.detection import detect_tags, to_grey
+
+    centres: dict[str, dict[int, np.ndarray]] = {}
+    for role, entry in capture.roles().items():
+        found = detect_tags(to_grey(images[role]), refinement)
+        if found.duplicates:
+            dup = list(found.duplicates)
+            msg = f"images.{role} ({entry.file}): tag ids {dup} detected more than once"
+            raise InputError(msg)
+        if not found.corners:
+            raise InputError(f"images.{role} ({entry.file}): no AprilTag 36h11 tag found")
+        offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
+        centres[role] = {i: c + offset for i, c in found.centres().items()}
+    return centres
+
+
+def extract(
+    capture: Capture,
+    images: Mapping[str, np.ndarray],
+    refinement: Refinement = "edges",
+    allow_missing: bool = False,
+    *,
+    warn: Warn | None = None,
+) -> Extraction:
+    """Find the AprilTag 36h11 centres in every image of a capture: a features file.
+
+    Args:
+        capture: the capture (its ROI offsets and file names).
+        images: the 8-bit image of every role of the capture (see :func:`load_images`).
+        refinement: corner refinement of :func:`~vplan_cli.core.detection.detect_tags`.
+        allow_missing: drop a tag missing from some image from every image (a warning)
+            instead of failing.
+        warn: receives that warning (default: a ``VplanWarning``).
+
+    Raises:
+        InputError: an image without tags or with a duplicate id; a tag missing from some
+            image (without ``allow_missing``); no tag found in every image.
+    """
+    centres = tag_centres(capture, images, refinement)
+    every = set().union(*(set(c) for c in centres.values()))
+    missing = {role: sorted(every - set(c)) for role, c in centres.items() if every - set(c)}
+    dropped: list[int] = []
+    if missing:
+        files = capture.roles()
+        listing = "; ".join(f"{files[r].file} ({r}) lacks ids {ids}" for r, ids in missing.items())
+        if not allow_missing:
+            raise InputError(
+                f"tags not found in every image: {listing} (--allow-missing drops them)"
+            )
+        dropped = sorted(set().union(*(set(v) for v in missing.values())))
+        warner(warn)(f"dropped tags {dropped} from every image: {listing}")
+        centres = {r: {i: p for i, p in c.items() if i not in dropped} for r, c in centres.items()}
+    ids = np.array(sorted(every - {i for v in missing.values() for i in v}), dtype=int)
+    if ids.size == 0:
+        raise InputError("no tag is found in every image")
+    feature_images = Images(
+        **{
+            r: ImageFeatures.from_arrays(ids, np.array([c[int(i)] for i in ids]))
+            for r, c in centres.items()
+        }
+    )
+    return Extraction(
+        features=Features(images=feature_images),
+        dropped=tuple(dropped),
+        missing={r: tuple(v) for r, v in missing.items()},
+    )

@@ -1,0 +1,39 @@
+"""Stage ``reconstruct``: the projective motion parameters of eq. (10) from a features file
+(paper §2.1–2.3), optionally refined by maximum likelihood over the rigid model."""
+
+from __future__ import annotations
+
+from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
+from vplan_cli.io.features import Features
+from vplan_cli.io.params import Params, RefinementReport
+
+
+def reconstruct(
+    features: Features, center: Center = DEFAULT_CENTER, refine: bool = False
+) -> Params:
+    """Recover ``G01``, ``g0``, ``g01`` and the depths of the learning images: a params file.
+
+    Args:
+        features: the learning images (roles beyond those ``center`` needs are ignored by
+            the linear solution; the refinement uses every image showing the same ids).
+        center: the point of the end-effector moved in a straight line (see
+            :func:`vplan_cli.core.reconstruction.reconstruct`).
+        refine: refine by maximum likelihood (pixel reprojection error in every image);
+            the params then carry the refinement report.
+
+    Raises:
+        InputError: a needed image is missing, the ids differ, or the geometry is degenerate.
+        StageError: the refinement did not converge.
+    """
+    from vplan_cli.core.reconstruction import reconstruct as linear
+
+    images = {role: img.as_dict() for role, img in features.roles().items()}
+    rec = linear(images, center)
+    if not refine:
+        return Params.of(rec)
+    from vplan_cli.core.refinement import refine_reconstruction, usable_images
+
+    rec, report = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
+    return Params.of(rec).model_copy(
+        update={"refined": True, "refinement": RefinementReport.of(report)}
+    )

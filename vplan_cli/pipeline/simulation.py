@@ -1,0 +1,258 @@
+"""Stage ``simulate``: the learning images of a scene, as features and (with markers) renders.
+
+The exact projections of the scene's features in every learning pose (paper §2, the
+learning motions of docs/contract.md), plus Gaussian pixel noise; a scene with markers is
+also rendered as 8-bit sensor images of its AprilTags, with the robot's joints at each pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vplan_cli.errors import InputError, Warn, warner, within
+from vplan_cli.io.features import Features, ImageFeatures, Images
+
+if TYPE_CHECKING:
+    from vplan_cli.io.capture import Capture
+    from vplan_cli.io.imagebag import BagStorage, Frame
+    from vplan_cli.io.scene import Scene
+
+SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000
+"""Header stamp of the first simulated frame."""
+
+SIM_PERIOD_NS = 2_000_000_000
+"""Time between simulated frames in a recorded bag (2 s: the robot moving between poses)."""
+
+
+@dataclass(frozen=True)
+class RenderedLearning:
+    """The rendered learning images of a scene with markers.
+
+    Attributes:
+        images: (height, width) uint8 sensor images by role, in pose order.
+        stamps_ns: header stamp of each image, ns (``SIM_EPOCH_NS + k SIM_PERIOD_NS``).
+        joints: robot joints at each pose, rad (empty when the scene has no robot).
+        width: sensor width, px.
+        height: sensor height, px.
+        K: (3, 3) intrinsics of the full sensor, px.
+        warnings: ``image ROLE: problem`` for every tag not wholly visible or overlapping.
+    """
+
+    images: dict[str, np.ndarray]
+    stamps_ns: dict[str, int]
+    joints: dict[str, np.ndarray]
+    width: int
+    height: int
+    K: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+    def capture(
+        self, scene: str | Path | None, bag: Path | None = None, storage: BagStorage | None = None
+    ) -> Capture:
+        """The capture file of these images (``ROLE.png``), naming the scene and bag they are in."""
+        from vplan_cli.io.capture import CapturedImage, CaptureSource, capture_of
+        from vplan_cli.io.imagebag import IMAGE, IMAGE_TOPIC
+
+        entries = {
+            role: CapturedImage(
+                file=f"{role}.png",
+                width=self.width,
+                height=self.height,
+                encoding="mono8",
+                index=k,
+                stamp_ns=self.stamps_ns[role],
+                bag_time_s=(self.stamps_ns[role] - SIM_EPOCH_NS) / 1e9,
+                joints=self.joints[role].tolist() if role in self.joints else None,
+            )
+            for k, role in enumerate(self.images)
+        }
+        source = CaptureSource(
+            kind="simulation",
+            scene=None if scene is None else str(scene),
+            bag=None if bag is None else str(bag),
+            storage=storage,
+            topic=IMAGE_TOPIC if bag is not None else None,
+            message_type=IMAGE if bag is not None else None,
+        )
+        return capture_of(entries, source)
+
+    def png_files(self) -> dict[str, bytes]:
+        """PNG bytes of every image, by the file name :meth:`capture` gives it."""
+        from vplan_cli.io.capture import encode_png
+
+        return {f"{role}.png": encode_png(img) for role, img in self.images.items()}
+
+    def frames(self) -> list[Frame]:
+        """The images as bag frames (with the camera's size and K), in pose order."""
+        from vplan_cli.io.imagebag import Frame
+
+        return [
+            Frame(
+                image=img,
+                stamp_ns=self.stamps_ns[role],
+                sensor_size=(self.width, self.height),
+                K=self.K,
+            )
+            for role, img in self.images.items()
+        ]
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """What :func:`simulate` makes of a scene.
+
+    Attributes:
+        features: the exact projections (+ noise) of the features in every learning image.
+        rendered: the rendered images, when the scene has markers (else ``None``).
+    """
+
+    features: Features
+    rendered: RenderedLearning | None = field(default=None)
+
+
+def learning_poses_of(scene: Scene) -> dict[str, np.ndarray]:
+    """The end-effector pose ``bT_e`` (4, 4) of every learning image of a scene, by role."""
+    from vplan_cli.core.simulation import learning_poses
+    from vplan_cli.io.scene import learning_motions
+
+    return learning_poses(
+        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
+    )
+
+
+def simulate(
+    scene: Scene,
+    noise: float = 0.0,
+    seed: int = 0,
+    *,
+    render: bool = True,
+    warn: Warn | None = None,
+) -> Simulation:
+    """Simulate the learning images of a scene.
+
+    Args:
+        scene: the scene.
+        noise: Gaussian pixel noise sigma of the features, px (not of the renders).
+        seed: seed of the feature noise and of the imaging noise of the renders.
+        render: also render the images when the scene has markers.
+        warn: receives the visibility warnings of the renders as they are found (default:
+            a :class:`~vplan_cli.errors.VplanWarning`); they are in the result too.
+
+    Raises:
+        InputError: ``noise`` negative or not finite; a render without the sensor size,
+            ``q_initial`` not at the initial pose, a pose out of reach, a tag behind the
+            camera or showing its back.
+        DegenerateGeometryError: a feature behind the camera.
+    """
+    from vplan_cli.core.simulation import simulate_images
+
+    if noise < 0 or not np.isfinite(noise):
+        raise InputError(f"noise must be a finite number >= 0, got {noise}")
+    K = np.asarray(scene.camera.K, dtype=float)
+    poses = learning_poses_of(scene)
+    uv = simulate_images(
+        K,
+        scene.camera.pose.matrix(),
+        poses,
+        scene.model_points(),
+        noise,
+        np.random.default_rng(seed),
+    )
+    rendered = None
+    if render and scene.markers is not None:
+        rendered = render_learning(scene, poses, seed, warn=warn)
+    ids = scene.feature_ids()
+    images = Images(**{role: ImageFeatures.from_arrays(ids, pts) for role, pts in uv.items()})
+    return Simulation(features=Features(images=images), rendered=rendered)
+
+
+def render_learning(
+    scene: Scene,
+    poses: dict[str, np.ndarray] | None = None,
+    seed: int = 0,
+    *,
+    warn: Warn | None = None,
+) -> RenderedLearning:
+    """Render the learning images of a scene with markers.
+
+    The simulated robot is moved through the learning poses first (every pose must be
+    reachable within the joint limits). A tag not wholly inside the image, or overlapping
+    another, is a warning (the images are still made: extraction will name the missing tags).
+
+    Args:
+        scene: a scene with markers and the camera's sensor size.
+        poses: ``bT_e`` by role (default :func:`learning_poses_of`).
+        seed: the imaging noise is drawn from ``default_rng([seed, 1])``.
+        warn: receives each warning as it is found (default: a ``VplanWarning``).
+
+    Raises:
+        InputError: no markers, no sensor size, ``q_initial`` not at the initial pose, a
+            pose out of reach, a tag behind the camera or showing its back (``image ROLE: ...``).
+    """
+    from vplan_cli.core.rendering import (
+        render_tags,
+        robot_through_poses,
+        sensor_image,
+        tag_models,
+        tag_views,
+        visibility_problems,
+    )
+
+    if scene.markers is None:
+        raise InputError(f"scene {scene.name!r} has no markers: no images to render")
+    if poses is None:
+        poses = learning_poses_of(scene)
+    cam = scene.camera
+    if cam.width is None or cam.height is None:
+        raise InputError("camera.width and camera.height are needed to render the markers")
+    joints: dict[str, np.ndarray] = {}
+    if scene.robot is not None:
+        joints = robot_through_poses(
+            np.asarray(scene.robot.q_initial),
+            poses,
+            scene.robot.limits(),
+            scene.robot.remove_pedestal,
+        )
+    markers = scene.markers
+    ids = scene.feature_ids()
+    models = tag_models(ids, scene.model_points(), *scene.tag_axes(), markers.size_m)
+    imaging = scene.imaging
+    K = np.asarray(cam.K, dtype=float)
+    bTc = cam.pose.matrix()
+    rng = np.random.default_rng([seed, 1])
+    images: dict[str, np.ndarray] = {}
+    found: list[str] = []
+    emit = warner(warn)
+    for role, bTe in poses.items():
+        with within(f"image {role}"):
+            views = tag_views(K, bTc, bTe, models, markers.quiet_zone_cells)
+        for problem in visibility_problems(cam.width, cam.height, views):
+            found.append(f"image {role}: {problem}")
+            emit(found[-1])
+        irradiance = render_tags(
+            cam.width,
+            cam.height,
+            views,
+            imaging.background_grey if imaging else 128,
+            imaging.supersample if imaging else 8,
+        )
+        images[role] = sensor_image(
+            irradiance,
+            imaging.blur_px if imaging else 0.0,
+            imaging.noise_grey if imaging else 0.0,
+            rng,
+        )
+    stamps = {role: SIM_EPOCH_NS + k * SIM_PERIOD_NS for k, role in enumerate(images)}
+    return RenderedLearning(
+        images=images,
+        stamps_ns=stamps,
+        joints=joints,
+        width=cam.width,
+        height=cam.height,
+        K=K,
+        warnings=tuple(found),
+    )
