@@ -10,16 +10,12 @@ import math
 from pathlib import Path
 
 import numpy as np
-import roboticstoolbox as rtb
 from scipy.spatial.transform import Rotation
-from spatialmath import SE3
 
 from vplan_cli.core.geometry import orthonormalise
+from vplan_cli.core.kinematics import puma560_model
 
-PEDESTAL = 0.6718  # docs/pitfalls.md: the 1996 MATLAB model has no pedestal
-
-puma = rtb.models.DH.Puma560()
-puma.base = SE3(0, 0, -PEDESTAL)
+puma = puma560_model(remove_pedestal=True)  # docs/pitfalls.md: the paper's model has no pedestal
 bT0 = np.asarray(puma.fkine(puma.qr).A)
 
 bT1_printed = np.array(

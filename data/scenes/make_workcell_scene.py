@@ -15,13 +15,11 @@ import math
 from pathlib import Path
 
 import numpy as np
-import roboticstoolbox as rtb
 from scipy.spatial.transform import Rotation
-from spatialmath import SE3
 
 from vplan_cli.core.geometry import transform
+from vplan_cli.core.kinematics import puma560_model
 from vplan_cli.core.rendering import (
-    PUMA560_PEDESTAL_M,
     robot_through_poses,
     tag_models,
     tag_views,
@@ -35,8 +33,7 @@ K = [[1450.0, 0.0, 643.5], [0.0, 1450.0, 509.0], [0.0, 0.0, 1.0]]
 TAG_M = 0.05
 Q_INITIAL = [0.35, 0.45, -0.3, 0.4, 0.9, -0.3]
 
-puma = rtb.models.DH.Puma560()
-puma.base = SE3(0, 0, -PUMA560_PEDESTAL_M)
+puma = puma560_model(remove_pedestal=True)
 bT0 = np.asarray(puma.fkine(Q_INITIAL).A)
 
 # The fixture: two rows of four tags facing the flange's z axis, on steps 0-6 cm high;

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from vplan_cli.core.detection import Refinement
 from vplan_cli.errors import UsageError, about
 
 if TYPE_CHECKING:
@@ -30,14 +31,8 @@ class BagStorageChoice(StrEnum):
     sqlite3 = "sqlite3"
 
 
-class RefinementChoice(StrEnum):
-    """``--refine`` values of ``vplan extract``."""
-
-    edges = "edges"
-    subpix = "subpix"
-    apriltag = "apriltag"
-    contour = "contour"
-    none = "none"
+RefinementChoice = Refinement
+"""``--refine`` values of ``vplan extract``."""
 
 
 def _warn(text: str) -> None:
@@ -118,7 +113,7 @@ def write_rendered(
 
 
 def _parse_frames(frames: list[str]) -> dict[str, object]:
-    from vplan_cli.io.features import ROLES
+    from vplan_cli.io.features import REQUIRED_ROLES, ROLES
     from vplan_cli.io.imagebag import FrameSpec
 
     specs: dict[str, object] = {}
@@ -139,7 +134,7 @@ def _parse_frames(frames: list[str]) -> dict[str, object]:
             specs[role] = FrameSpec.parse(text)
         except ValueError as err:
             raise UsageError(f"{role}: {err}", "--frame") from None
-    missing = [r for r in ("initial", "translated", "desired") if r not in specs]
+    missing = [r for r in REQUIRED_ROLES if r not in specs]
     if missing:
         raise UsageError(
             f"need frames for {', '.join(missing)} (initial, translated, desired required)",
@@ -216,7 +211,7 @@ def extract(
             help="Corner refinement: edges (line fits to the tag sides), or OpenCV's subpix, "
             "apriltag, contour, none.",
         ),
-    ] = RefinementChoice.edges,
+    ] = Refinement.edges,
 ) -> None:
     """Find the AprilTag 36h11 centres (diagonal intersections) in every image: a features file."""
     from vplan_cli.io.capture import read_capture
@@ -230,7 +225,7 @@ def extract(
         found = run(
             cap,
             images,
-            refine.value,
+            refine,
             allow_missing,
             warn=lambda text: _warn(f"{capture_file}: {text}"),
         )

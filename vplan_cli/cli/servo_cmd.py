@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import math
 import sys
-from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from vplan_cli.core.jacobian import DepthSource, JacobianSource
+from vplan_cli.core.servo import Inverse, ServoSettings
 from vplan_cli.errors import UsageError
+from vplan_cli.pipeline.servoing import START_TOLERANCE_PX, EstimateErrors
 
 if TYPE_CHECKING:
     from vplan_cli.io.runlog import RunRecord
@@ -21,11 +22,8 @@ EXIT_NOT_CONVERGED = 3
 """docs/contract.md: the run ended without converging; log and summary are written."""
 
 
-class InverseChoice(StrEnum):
-    """``--inverse``: the J⁺ of eq. (45)."""
-
-    dls = "dls"
-    pinv = "pinv"
+InverseChoice = Inverse
+"""``--inverse``: the J⁺ of eq. (45)."""
 
 
 JacobianChoice = JacobianSource
@@ -34,6 +32,10 @@ JacobianChoice = JacobianSource
 DepthChoice = DepthSource
 """``--depth``: the depths ẑ of the estimated Jacobian."""
 
+
+_SETTINGS = ServoSettings()
+"""The defaults of the options are the controller's and the estimate's own."""
+_ERRORS = EstimateErrors()
 
 _OPTION = {
     "gain": "--gain",
@@ -60,46 +62,50 @@ def servo(
     summary: Annotated[
         Path | None, typer.Option("--summary", help="Summary JSON to write.")
     ] = None,
-    gain: Annotated[float, typer.Option("--gain", help="λ of eq. (45), 1/s.")] = 20.0,
-    step: Annotated[float, typer.Option("--step", help="Fixed integration step Δt, s.")] = 0.01,
+    gain: Annotated[float, typer.Option("--gain", help="λ of eq. (45), 1/s.")] = _SETTINGS.gain,
+    step: Annotated[
+        float, typer.Option("--step", help="Fixed integration step Δt, s.")
+    ] = _SETTINGS.step,
     threshold: Annotated[
         float,
         typer.Option("--threshold", help="Switch to the next reference below this error, px."),
-    ] = 0.5,
+    ] = _SETTINGS.threshold_px,
     final_threshold: Annotated[
         float,
         typer.Option(
             "--final-threshold", help="Converged below this error to the last reference, px."
         ),
-    ] = 0.01,
-    max_iterations: Annotated[int, typer.Option("--max-iterations", help="Iteration cap.")] = 20000,
+    ] = _SETTINGS.final_threshold_px,
+    max_iterations: Annotated[int, typer.Option("--max-iterations", help="Iteration cap.")] = (
+        _SETTINGS.max_iterations
+    ),
     inverse: Annotated[
         InverseChoice,
         typer.Option(
             "--inverse", help="dls: damped least squares; pinv: pseudo-inverse (the paper)."
         ),
-    ] = InverseChoice.dls,
+    ] = _SETTINGS.inverse,
     damping: Annotated[
         float, typer.Option("--damping", help="μ of dls: (JᵀJ + μ²I)⁻¹Jᵀ, px/rad.")
-    ] = 0.5,
+    ] = _SETTINGS.damping,
     max_joint_step: Annotated[
         float | None,
         typer.Option(
             "--max-joint-step", help="Limit every joint's step to this, rad per iteration."
         ),
-    ] = None,
+    ] = _SETTINGS.max_joint_step,
     stall_window: Annotated[
         int,
         typer.Option(
             "--stall-window", help="Stop as stalled after this many iterations without progress."
         ),
-    ] = 500,
+    ] = _SETTINGS.stall_window,
     stall_ratio: Annotated[
         float,
         typer.Option(
             "--stall-ratio", help="Progress = the error falls below this fraction of its best."
         ),
-    ] = 0.99,
+    ] = _SETTINGS.stall_ratio,
     jacobian: Annotated[
         JacobianChoice, typer.Option("--jacobian", help="true (eq. 45) or estimated (eq. 46).")
     ] = JacobianChoice.true,
@@ -109,19 +115,19 @@ def servo(
             "--intrinsics-error",
             help="Estimated K: focal lengths, skew x (1+e), principal point x (1-e).",
         ),
-    ] = 0.0,
+    ] = _ERRORS.intrinsics_error,
     camera_rotation_error: Annotated[
         float,
         typer.Option(
             "--camera-rotation-error", help="Estimated camera pose rotated by this, degrees."
         ),
-    ] = 0.0,
+    ] = _ERRORS.camera_rotation_error_deg,
     camera_translation_error: Annotated[
         float,
         typer.Option(
             "--camera-translation-error", help="Estimated camera pose shifted by this, metres."
         ),
-    ] = 0.0,
+    ] = _ERRORS.camera_translation_error_m,
     depth: Annotated[
         DepthChoice | None,
         typer.Option(
@@ -132,30 +138,27 @@ def servo(
     ] = None,
     depth_error: Annotated[
         float, typer.Option("--depth-error", help="Estimated depths x (1+e).")
-    ] = 0.0,
+    ] = _ERRORS.depth_error,
     start_tolerance: Annotated[
         float,
         typer.Option(
             "--start-tolerance",
             help="Largest allowed distance between step 0 and the scene's initial image, px.",
         ),
-    ] = 5.0,
+    ] = START_TOLERANCE_PX,
 ) -> None:
     """Servo the scene's robot along a planned image trajectory (eq. 35–46).
 
     Exit 0 when converged, 3 when the run ended without converging (log and summary
     are written either way).
     """
-
-    from vplan_cli.core.servo import ServoSettings
-
     settings = ServoSettings(
         gain=gain,
         step=step,
         threshold_px=threshold,
         final_threshold_px=final_threshold,
         max_iterations=max_iterations,
-        inverse=inverse.value,
+        inverse=inverse,
         damping=damping,
         max_joint_step=max_joint_step,
         stall_window=stall_window,
@@ -180,7 +183,6 @@ def servo(
     from vplan_cli.io.runlog import check_log_target
     from vplan_cli.io.scene import Scene
     from vplan_cli.io.trajectory import read_trajectory
-    from vplan_cli.pipeline import EstimateErrors
     from vplan_cli.pipeline import servo as run
 
     check_log_target(out)
@@ -192,7 +194,7 @@ def servo(
             intrinsics_error=intrinsics_error,
             camera_rotation_error_deg=camera_rotation_error,
             camera_translation_error_m=camera_translation_error,
-            depth=depth or DepthChoice.planned,
+            depth=depth or _ERRORS.depth,
             depth_error=depth_error,
         )
     result = run(

@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
 from vplan_cli.cli.capture_cmd import BagStorageChoice
+from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
 from vplan_cli.errors import InputError, UsageError, about
 
-
-class CenterChoice(StrEnum):
-    """``--center`` values (see README: why centroid is the default)."""
-
-    centroid = "centroid"
-    origin = "origin"
-    paper = "paper"
+CenterChoice = Center
+"""``--center`` values (see README: why centroid is the default)."""
 
 
 def simulate(
@@ -87,7 +82,7 @@ def reconstruct(
             help="Point moved in a straight line: centroid, origin (needs rotated2) or "
             "paper (kappa = 0).",
         ),
-    ] = CenterChoice.centroid,
+    ] = DEFAULT_CENTER,
     refine: Annotated[
         bool,
         typer.Option(
@@ -105,7 +100,7 @@ def reconstruct(
 
     feats = read_model(features, Features)
     with about(features):
-        params = run(feats, center.value, refine)
+        params = run(feats, center, refine)
     write_model(out, params)
     report = params.refinement
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)

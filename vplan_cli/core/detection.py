@@ -8,14 +8,25 @@ unlike the mean of the four corners (biased under perspective).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from enum import StrEnum
 
 import numpy as np
 
 from vplan_cli.errors import DegenerateGeometryError
 
-Refinement = Literal["edges", "subpix", "apriltag", "contour", "none"]
-REFINEMENTS: tuple[Refinement, ...] = ("edges", "subpix", "apriltag", "contour", "none")
+
+class Refinement(StrEnum):
+    """Corner refinement of :func:`detect_tags`: ``edges`` (line fits to the tag sides) or
+    OpenCV's own (``subpix`` is cornerSubPix)."""
+
+    edges = "edges"
+    subpix = "subpix"
+    apriltag = "apriltag"
+    contour = "contour"
+    none = "none"
+
+
+REFINEMENTS: tuple[Refinement, ...] = tuple(Refinement)
 
 EDGE_PROFILE_CELLS = 0.5
 """Half-length of an intensity profile across an edge of the black square, in tag cells
@@ -56,7 +67,7 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
     return np.asarray(p[:2] / p[2])
 
 
-def detect_tags(grey: np.ndarray, refinement: Refinement = "edges") -> Detections:
+def detect_tags(grey: np.ndarray, refinement: Refinement = Refinement.edges) -> Detections:
     """Detect AprilTag 36h11 tags in an 8-bit grey image with sub-pixel corners.
 
     Args:
@@ -78,7 +89,7 @@ def detect_tags(grey: np.ndarray, refinement: Refinement = "edges") -> Detection
         "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
         "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
         "none": cv2.aruco.CORNER_REFINE_NONE,
-    }[refinement]
+    }[Refinement(refinement)]
     params.cornerRefinementWinSize = 4
     params.relativeCornerRefinmentWinSize = 0.3
     params.cornerRefinementMaxIterations = 100

@@ -52,6 +52,12 @@ def rotation_angle(R: np.ndarray) -> float:
     return float(np.linalg.norm(Rotation.from_matrix(orthonormalise(R)).as_rotvec()))
 
 
+def rotation_angle_from_eigenvalues(eig: np.ndarray) -> float:
+    """θ of eq. (25)/(27) from the eigenvalues ``s, s e^{±jθ}`` of a projective rotation:
+    the largest eigenvalue argument, rad in [0, π]."""
+    return float(np.max(np.abs(np.angle(eig))))
+
+
 def homogeneous(uv: np.ndarray) -> np.ndarray:
     """(..., 2) pixels to (..., 3) homogeneous points with last coordinate 1."""
     return np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1)

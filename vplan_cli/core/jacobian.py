@@ -160,7 +160,7 @@ class JacobianSource(StrEnum):
 class DepthSource(StrEnum):
     """The depths ``ẑ`` of the estimated Jacobian (eq. 46).
 
-    ``planned``: the trajectory's scaled depths times :func:`depth_scale`; ``constant``: that
+    ``planned``: the trajectory's scaled depths times the depth scale; ``constant``: that
     scale for every feature; ``true``: the plant's current depths.
     """
 

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 
 PEDESTAL_M = 0.6718
-"""``d1`` of ``models.DH.Puma560``: absent from the 1996 MATLAB model the paper used (docs/pitfalls.md)."""
+"""``d1`` of ``models.DH.Puma560``: absent from the 1996 MATLAB model the paper used
+(docs/pitfalls.md)."""
 
 
 class Manipulator:
@@ -94,9 +95,10 @@ def _fast_calls(
     return public_fk, public_jac
 
 
-def puma560(remove_pedestal: bool = True) -> Manipulator:
-    """roboticstoolbox's ``models.DH.Puma560``; with ``remove_pedestal`` the base is shifted
-    down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0`` (docs/pitfalls.md).
+def puma560_model(remove_pedestal: bool = True) -> Any:
+    """roboticstoolbox's ``models.DH.Puma560`` (a ``DHRobot``); with ``remove_pedestal`` the
+    base is shifted down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0``
+    (docs/pitfalls.md). The one place the paper's robot is built.
     """
     import roboticstoolbox as rtb
     from spatialmath import SE3
@@ -104,6 +106,12 @@ def puma560(remove_pedestal: bool = True) -> Manipulator:
     robot = rtb.models.DH.Puma560()
     if remove_pedestal:
         robot.base = SE3(0.0, 0.0, -PEDESTAL_M)
+    return robot
+
+
+def puma560(remove_pedestal: bool = True) -> Manipulator:
+    """The paper's PUMA560 (:func:`puma560_model`) as the servo sees it."""
+    robot = puma560_model(remove_pedestal)
     return Manipulator(
         name="puma560",
         ets=robot.ets(),

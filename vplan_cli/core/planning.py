@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from vplan_cli.core.geometry import dehomogenise, homogeneous
+from vplan_cli.core.geometry import dehomogenise, homogeneous, rotation_angle_from_eigenvalues
 from vplan_cli.core.reconstruction import ProjectiveReconstruction
 from vplan_cli.errors import DegenerateGeometryError
 
@@ -75,7 +75,7 @@ def plan_image_trajectory(
     T = np.eye(3) if normalisation is None else normalisation
     T_inv = np.linalg.inv(T)
     G = T @ G01 @ T_inv
-    theta = float(np.max(np.abs(np.angle(np.linalg.eigvals(G)))))
+    theta = rotation_angle_from_eigenvalues(np.linalg.eigvals(G))
     if theta > MAX_ANGLE_RAD:
         msg = "the desired rotation is 180 deg: its geodesic is not unique; add a waypoint pose"
         raise DegenerateGeometryError(msg)

@@ -11,7 +11,7 @@ to one scale, fixed by ``mean(z0) = 1``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from enum import StrEnum
 
 import numpy as np
 
@@ -20,12 +20,27 @@ from vplan_cli.core.geometry import (
     homogeneous,
     homography_residual_px,
     normalising_similarity,
+    rotation_angle_from_eigenvalues,
 )
+from vplan_cli.core.roles import REQUIRED_ROLES, ROTATION_ROLES
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
-Center = Literal["paper", "centroid", "origin"]
-CENTERS: tuple[Center, ...] = ("centroid", "origin", "paper")
-DEFAULT_CENTER: Center = "centroid"
+
+class Center(StrEnum):
+    """The point of the end-effector the plan moves in a straight line (README: why centroid).
+
+    ``centroid``: the features' centroid (needs no rotation image); ``origin``: the
+    end-effector origin, from two learning rotations; ``paper``: κ = 0 on the axis of the
+    one learning rotation (§2.2).
+    """
+
+    centroid = "centroid"
+    origin = "origin"
+    paper = "paper"
+
+
+CENTERS: tuple[Center, ...] = tuple(Center)
+DEFAULT_CENTER = Center.centroid
 
 MIN_POINTS = 6
 """Eq. (23)/(24) have ``N + 12`` unknowns and ``3N`` equations: ``N >= 6``."""
@@ -182,11 +197,6 @@ def _real_eigenvalue(G: np.ndarray) -> complex:
     eig = np.linalg.eigvals(G)
     scale = np.cbrt(np.linalg.det(G))
     return complex(eig[np.argmin(np.abs(eig - scale))])
-
-
-def _rotation_angle_from_eigenvalues(eig: np.ndarray) -> float:
-    """θ of eq. (25)/(27): the largest eigenvalue argument."""
-    return float(np.max(np.abs(np.angle(eig))))
 
 
 # --------------------------------------------------------------------------- §2.1
@@ -361,7 +371,7 @@ def rotation_estimate(
     p0_px = dehomogenise(w0 @ T_inv.T)
     _check_motion_signal(role, p0_px, pr_px, LinearFit(s, residual), "rotation")
     eig = np.linalg.eigvals(G)
-    angle = _rotation_angle_from_eigenvalues(eig)
+    angle = rotation_angle_from_eigenvalues(eig)
     if np.degrees(angle) < MIN_ROTATION_DEG:
         msg = (
             f"{role}: the learning rotation of {np.degrees(angle):.3g} deg is too small to define "
@@ -451,11 +461,10 @@ def _check_geodesic_exists(G01: np.ndarray) -> np.ndarray:
 
 def required_roles(center: Center) -> tuple[str, ...]:
     """The images a centre needs."""
-    base = ("initial", "translated", "desired")
     return {
-        "centroid": base,
-        "paper": (*base, "rotated"),
-        "origin": (*base, "rotated", "rotated2"),
+        "centroid": REQUIRED_ROLES,
+        "paper": (*REQUIRED_ROLES, ROTATION_ROLES[0]),
+        "origin": (*REQUIRED_ROLES, *ROTATION_ROLES),
     }[center]
 
 
@@ -474,6 +483,7 @@ def reconstruct(
     Raises:
         InputError: a needed image is missing, ids differ, or the geometry is degenerate.
     """
+    center = Center(center)
     for role in required_roles(center):
         if role not in images:
             alt = (
@@ -501,7 +511,7 @@ def reconstruct(
     eig = _check_geodesic_exists(G01)
 
     rotations: dict[str, RotationEstimate] = {}
-    for role in ("rotated", "rotated2"):
+    for role in ROTATION_ROLES:
         if role in px:
             rotations[role] = rotation_estimate(w0, p[role], role, T_inv, px[role])
             fits[role] = rotations[role].fit
@@ -517,7 +527,7 @@ def reconstruct(
     # eq. (24): z1 p1 = G01 (w0 - g0) + g_bar01 with g_bar01 = g0 + g01.
     g_bar01 = b01 + G01 @ g0
     g01 = g_bar01 - g0
-    theta = _rotation_angle_from_eigenvalues(eig)
+    theta = rotation_angle_from_eigenvalues(eig)
     return ProjectiveReconstruction(
         ids=ids,
         center=center,

@@ -37,17 +37,20 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from vplan_cli.core.geometry import homogeneous, rotation_matrix, skew
+from vplan_cli.core.geometry import (
+    homogeneous,
+    rotation_angle_from_eigenvalues,
+    rotation_matrix,
+    skew,
+)
 from vplan_cli.core.reconstruction import (
     ProjectiveReconstruction,
     RotationEstimate,
     projective_motion,
     virtual_image_point,
 )
+from vplan_cli.core.roles import ROLES, ROTATION_ROLES
 from vplan_cli.errors import DegenerateGeometryError, InputError, StageError
-
-ROTATION_ROLES = ("rotated", "rotated2")
-LEARNING_ROLES = ("initial", "translated", "desired", *ROTATION_ROLES)
 
 MAX_EVALUATIONS = 5000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
@@ -137,7 +140,7 @@ def usable_images(
     wanted = set(ids.tolist())
     return {
         role: np.array([images[role][i] for i in ids], dtype=float)
-        for role in LEARNING_ROLES
+        for role in ROLES
         if role in images and set(images[role]) == wanted
     }
 
@@ -424,7 +427,7 @@ class _Problem:
     def __init__(self, px: dict[str, np.ndarray], T: np.ndarray, model: RigidModel) -> None:
         self.roles = tuple(
             role
-            for role in LEARNING_ROLES
+            for role in ROLES
             if role in px and (role not in ROTATION_ROLES or role in model.rotations)
         )
         self.rot_roles = tuple(role for role in ROTATION_ROLES if role in self.roles)
@@ -484,7 +487,7 @@ class _Problem:
     # residuals -------------------------------------------------------------
     def image_residuals(self, model: RigidModel) -> dict[str, np.ndarray]:
         """Per image, (N, 2) reprojection errors in pixels."""
-        out = {}
+        out: dict[str, np.ndarray] = {}
         for role in self.roles:
             w = model.w(role)
             out[role] = (w[:, :2] / w[:, 2:3] - self.q[role]) / self.scale
@@ -566,7 +569,7 @@ def _rotation_estimate(
         G=G,
         g_bar=g_bar,
         depths=depths[:, 2],
-        angle_rad=float(np.max(np.abs(np.angle(eig)))),
+        angle_rad=rotation_angle_from_eigenvalues(eig),
         eigenvalues=eig,
         axis=axis / np.linalg.norm(axis),
         point_on_axis=T @ g0_px,
@@ -620,7 +623,7 @@ def projective_parameters(
         G01=T_inv @ G01 @ T,
         g0=T_inv @ g0,
         g01=T_inv @ g01,
-        rotation_angle_rad=float(np.max(np.abs(np.angle(eig)))),
+        rotation_angle_rad=rotation_angle_from_eigenvalues(eig),
         G01_eigenvalues=eig,
         rotations={**rec.rotations, **rotations},
     )

@@ -298,9 +298,6 @@ def visibility_problems(
     return problems
 
 
-PUMA560_PEDESTAL_M = 0.6718
-"""d1 of roboticstoolbox's Puma560, absent from the 1996 MATLAB model of the paper (docs/pitfalls.md)."""
-
 PUMA560_CONFIGS = tuple(a + b + c for a in "lr" for b in "ud" for c in "nf")
 
 
@@ -320,12 +317,11 @@ def robot_through_poses(
     Raises:
         InputError: ``q_initial`` does not give the initial pose, or a pose is out of reach.
     """
-    import roboticstoolbox as rtb
     from spatialmath import SE3
 
-    robot = rtb.models.DH.Puma560()
-    if remove_pedestal:
-        robot.base = SE3(0, 0, -PUMA560_PEDESTAL_M)
+    from vplan_cli.core.kinematics import puma560_model
+
+    robot = puma560_model(remove_pedestal)
     q0 = np.asarray(q_initial, dtype=float)
     T0 = np.asarray(robot.fkine(q0).A)
     if "initial" in poses:

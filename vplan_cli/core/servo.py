@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Literal
 
 import numpy as np
@@ -21,7 +22,14 @@ from vplan_cli.core.jacobian import FeatureJacobian
 from vplan_cli.core.kinematics import Manipulator
 from vplan_cli.core.simulation import features_in_camera
 
-Inverse = Literal["dls", "pinv"]
+
+class Inverse(StrEnum):
+    """The J⁺ of eq. (45): ``dls`` damped least squares, ``pinv`` the paper's pseudo-inverse."""
+
+    dls = "dls"
+    pinv = "pinv"
+
+
 StopReason = Literal["converged", "iteration_cap", "stalled", "diverged"]
 
 
@@ -54,7 +62,7 @@ class ServoSettings:
     threshold_px: float = 0.5
     final_threshold_px: float = 0.01
     max_iterations: int = 20000
-    inverse: Inverse = "dls"
+    inverse: Inverse = Inverse.dls
     damping: float = 0.5
     max_joint_step: float | None = None
     stall_window: int = 500
@@ -231,7 +239,7 @@ def servo(
     fk, jac0 = robot.fkine, robot.jacob0
     gain_dt = settings.gain * settings.step
     D = settings.damping**2 * np.eye(n)
-    use_pinv = settings.inverse == "pinv"
+    use_pinv = settings.inverse == Inverse.pinv
     max_step = settings.max_joint_step
     thr, thr_last = settings.threshold_px, settings.final_threshold_px
     window, ratio = settings.stall_window, settings.stall_ratio

@@ -16,7 +16,7 @@ from pydantic import Field, FiniteFloat, field_validator
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.common import Matrix3, Model
-from vplan_cli.io.features import ROLES, Role
+from vplan_cli.io.features import REQUIRED_ROLES, ROLES, Role
 from vplan_cli.io.files import atomic_path, read_model, write_model
 
 CAPTURE_NAME = "capture.json"
@@ -120,7 +120,7 @@ def capture_of(entries: Mapping[str, CapturedImage], source: CaptureSource) -> C
     Raises:
         InputError: a required role is missing.
     """
-    missing = [r for r in ("initial", "translated", "desired") if r not in entries]
+    missing = [r for r in REQUIRED_ROLES if r not in entries]
     if missing:
         raise InputError(
             f"need frames for {', '.join(missing)} (initial, translated and desired are required)"

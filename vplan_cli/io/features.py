@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
 from pydantic import Field, field_validator
 
+from vplan_cli.core.roles import REQUIRED_ROLES, ROLES, Role
 from vplan_cli.io.common import Model
 
-Role = Literal["initial", "translated", "rotated", "desired", "rotated2"]
-ROLES: tuple[Role, ...] = ("initial", "translated", "rotated", "desired", "rotated2")
+__all__ = ["REQUIRED_ROLES", "ROLES", "Role"]
 
 
 PIXEL_BOUND = 1e7

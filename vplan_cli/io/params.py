@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 import numpy as np
 from pydantic import Field, FiniteFloat, model_validator
 
-from vplan_cli.core.reconstruction import LinearFit, ProjectiveReconstruction
+from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
 from vplan_cli.io.common import Matrix3, Model, Vec2, Vec3
 
 if TYPE_CHECKING:
@@ -81,7 +81,7 @@ class Params(Model):
 
     format: Literal["vplan.params"] = "vplan.params"
     version: Literal[1] = 1
-    center: Literal["paper", "centroid", "origin"]
+    center: Center
     ids: list[Annotated[int, Field(ge=0)]] = Field(min_length=6)
     initial_points: list[Vec2] = Field(description="observed p_i^0, pixels, in ids order")
     desired_points: list[Vec2] = Field(description="observed p_i^1, pixels, in ids order")

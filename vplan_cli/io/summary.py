@@ -6,6 +6,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, FiniteFloat
 
+from vplan_cli.core.jacobian import DepthSource, JacobianSource
+from vplan_cli.core.servo import Inverse, StopReason
 from vplan_cli.io.common import Model
 
 JointList = Annotated[list[FiniteFloat], Field(min_length=1)]
@@ -15,8 +17,8 @@ Limits = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 class ControllerReport(Model):
     """The controller the run used (eq. 45/46 and the reference switching of §4)."""
 
-    jacobian: Literal["true", "estimated"]
-    inverse: Literal["dls", "pinv"]
+    jacobian: JacobianSource
+    inverse: Inverse
     gain: FiniteFloat = Field(description="λ, 1/s")
     step_s: FiniteFloat = Field(description="integration step Δt, s")
     damping: FiniteFloat = Field(description="μ of the damped least squares, px/rad")
@@ -36,7 +38,7 @@ class EstimateReport(Model):
     )
     camera_rotation_error_deg: FiniteFloat
     camera_translation_error_m: FiniteFloat
-    depth: Literal["true", "planned", "constant"]
+    depth: DepthSource
     depth_error: FiniteFloat = Field(description="relative, multiplies the depths used")
     depth_scale_m: FiniteFloat | None = Field(
         None,
@@ -52,7 +54,7 @@ class Summary(Model):
     version: Literal[1] = 1
     converged: bool
     iterations: int = Field(ge=0)
-    stop_reason: Literal["converged", "iteration_cap", "stalled", "diverged"]
+    stop_reason: StopReason
     stop_detail: str = Field(description="where and why the run stopped")
     final_feature_error_px: FiniteFloat = Field(
         description="norm of the 2N error vector against the trajectory's last (desired) image"

@@ -13,11 +13,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vplan_cli.core.detection import Refinement
 from vplan_cli.errors import InputError, Warn, warner
 from vplan_cli.io.features import Features, ImageFeatures, Images
 
 if TYPE_CHECKING:
-    from vplan_cli.core.detection import Refinement
     from vplan_cli.io.capture import Capture
 
 
@@ -53,7 +53,7 @@ def load_images(capture_file: Path, capture: Capture) -> dict[str, np.ndarray]:
 
 
 def tag_centres(
-    capture: Capture, images: Mapping[str, np.ndarray], refinement: Refinement = "edges"
+    capture: Capture, images: Mapping[str, np.ndarray], refinement: Refinement = Refinement.edges
 ) -> dict[str, dict[int, np.ndarray]]:
     """id -> (2,) full-sensor pixel centre of every tag of every image, by role.
 
@@ -79,7 +79,7 @@ def tag_centres(
 def extract(
     capture: Capture,
     images: Mapping[str, np.ndarray],
-    refinement: Refinement = "edges",
+    refinement: Refinement = Refinement.edges,
     allow_missing: bool = False,
     *,
     warn: Warn | None = None,
