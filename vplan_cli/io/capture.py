@@ -16,7 +16,7 @@ from pydantic import Field, FiniteFloat, field_validator
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.common import Matrix3, Model
-from vplan_cli.io.features import REQUIRED_ROLES, ROLES, Role
+from vplan_cli.io.features import REQUIRED_ROLES, Role, RoleImages
 from vplan_cli.io.files import atomic_path, read_model, write_model
 
 CAPTURE_NAME = "capture.json"
@@ -81,14 +81,8 @@ class CapturedImage(Model):
         return file
 
 
-class CaptureImages(Model):
+class CaptureImages(RoleImages[CapturedImage]):
     """The images by role; ``initial``, ``translated`` and ``desired`` are required."""
-
-    initial: CapturedImage
-    translated: CapturedImage
-    desired: CapturedImage
-    rotated: CapturedImage | None = None
-    rotated2: CapturedImage | None = None
 
 
 class CaptureSource(Model):
@@ -111,7 +105,7 @@ class Capture(Model):
 
     def roles(self) -> dict[str, CapturedImage]:
         """The images present, by role."""
-        return {r: img for r in ROLES if (img := getattr(self.images, r)) is not None}
+        return self.images.roles()
 
 
 def capture_of(entries: Mapping[str, CapturedImage], source: CaptureSource) -> Capture:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Generic, TypeVar
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -11,6 +11,8 @@ from vplan_cli.core.roles import REQUIRED_ROLES, ROLES, Role
 from vplan_cli.io.common import Model
 
 __all__ = ["REQUIRED_ROLES", "ROLES", "Role"]
+
+T = TypeVar("T")
 
 
 PIXEL_BOUND = 1e7
@@ -58,14 +60,22 @@ class ImageFeatures(Model):
         )
 
 
-class Images(Model):
-    """The learning images by role. ``initial``, ``translated`` and ``desired`` are required."""
+class RoleImages(Model, Generic[T]):
+    """Something per learning image, by role (core/roles.py); the required roles first."""
 
-    initial: ImageFeatures
-    translated: ImageFeatures
-    desired: ImageFeatures
-    rotated: ImageFeatures | None = None
-    rotated2: ImageFeatures | None = None
+    initial: T
+    translated: T
+    desired: T
+    rotated: T | None = None
+    rotated2: T | None = None
+
+    def roles(self) -> dict[str, T]:
+        """The images present, by role, in the order of ``ROLES``."""
+        return {r: img for r in ROLES if (img := getattr(self, r)) is not None}
+
+
+class Images(RoleImages[ImageFeatures]):
+    """The learning images by role. ``initial``, ``translated`` and ``desired`` are required."""
 
 
 class Features(Model):
@@ -75,4 +85,4 @@ class Features(Model):
 
     def roles(self) -> dict[str, ImageFeatures]:
         """The images present, by role."""
-        return {r: img for r in ROLES if (img := getattr(self.images, r)) is not None}
+        return self.images.roles()
