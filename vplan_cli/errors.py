@@ -8,26 +8,90 @@ them to ``error: <source>: <message>`` and the exit code in one place.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
+from enum import StrEnum
 from pathlib import Path
 
 Warn = Callable[[str], None]
 """Where a library function sends a warning (one line of text); see :func:`warner`."""
 
 
+class Remedy(StrEnum):
+    """A change of one stage setting that may cure an error.
+
+    The library says it in its own terms (:data:`REMEDY_TEXT`, Python parameters); the CLI
+    renders each as its command-line flag, so the core never names a flag.
+    """
+
+    centroid_center = "centroid_center"
+    """Use the centroid centre, which needs no rotation image."""
+    refine = "refine"
+    """Refine the reconstruction by maximum likelihood."""
+    linear = "linear"
+    """Take the linear reconstruction (no refinement)."""
+    allow_missing = "allow_missing"
+    """Drop the tags missing from some image from every image."""
+    start_tolerance = "start_tolerance"
+    """Accept a larger offset of the trajectory's start from the scene's initial image."""
+    depth_not_planned = "depth_not_planned"
+    """Use constant or true depths in the estimated Jacobian instead of planned ones."""
+
+
+REMEDY_TEXT: dict[Remedy, str] = {
+    Remedy.centroid_center: "or use center='centroid', which needs no rotation image",
+    Remedy.refine: "or try refine=True",
+    Remedy.linear: "reconstruct with refine=False for the linear result",
+    Remedy.allow_missing: "allow_missing=True drops them",
+    Remedy.start_tolerance: "if not, raise start_tolerance_px",
+    Remedy.depth_not_planned: "use depth 'constant' or 'true'",
+}
+"""How the library words each remedy (the CLI has its own table, with flags)."""
+
+
 class VplanError(Exception):
-    """Base of every error vplan reports to the user."""
+    """Base of every error vplan reports to the user.
+
+    Attributes:
+        message: what is wrong, one sentence, naming no command-line flag.
+        source: the file (or option) the problem came from, when known.
+        remedy: a change of setting that may cure it, rendered after the message.
+        setting: the stage parameter the error is about (e.g. ``camera_rotation_error_deg``),
+            when it is about a setting rather than a file.
+    """
 
     exit_code = 1
 
-    def __init__(self, message: str, source: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        message: str,
+        source: str | Path | None = None,
+        *,
+        remedy: Remedy | None = None,
+        setting: str | None = None,
+    ) -> None:
         super().__init__(message)
         self.message = message
         self.source = None if source is None else str(source)
+        self.remedy = remedy
+        self.setting = setting
+
+    def describe(
+        self,
+        remedies: Mapping[Remedy, str] = REMEDY_TEXT,
+        settings: Mapping[str, str] | None = None,
+    ) -> str:
+        """``source: message; remedy`` with the remedy and setting worded by the caller."""
+        text = self.message
+        if self.remedy is not None:
+            text = f"{text}; {remedies[self.remedy]}"
+        source = self.source
+        if source is None and self.setting is not None:
+            source = (settings or {}).get(self.setting, self.setting)
+        return text if source is None else f"{source}: {text}"
 
     def __str__(self) -> str:
-        return self.message if self.source is None else f"{self.source}: {self.message}"
+        return self.describe()
 
 
 class InputError(VplanError):
@@ -50,11 +114,12 @@ class UsageError(VplanError):
 
 @contextmanager
 def about(source: str | Path) -> Iterator[None]:
-    """Attach ``source`` to any :class:`VplanError` raised inside that names no source."""
+    """Attach ``source`` to any :class:`VplanError` raised inside that names no source (nor a
+    setting)."""
     try:
         yield
     except VplanError as err:
-        if err.source is None:
+        if err.source is None and err.setting is None:
             err.source = str(source)
         raise
 
@@ -66,7 +131,7 @@ def within(label: str) -> Iterator[None]:
     try:
         yield
     except VplanError as err:
-        if err.source is None:
+        if err.source is None and err.setting is None:
             err.message = f"{label}: {err.message}"
             err.args = (err.message,)
         raise

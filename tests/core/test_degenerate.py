@@ -7,7 +7,7 @@ import pytest
 
 from tests.scenes import CUBE, TrueScene, fixed_scene
 from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.errors import DegenerateGeometryError, InputError
+from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy
 
 FLAT = np.array([[x, y, 0.05] for x in (0, 0.05, 0.1) for y in (0, 0.05, 0.1)][:8])
 
@@ -97,8 +97,13 @@ def test_ids_that_differ_between_images_name_the_image_and_ids() -> None:
 def test_a_centre_names_the_image_it_needs(center: str, role: str) -> None:
     images = fixed_scene().image_dicts()
     del images[role]
-    with pytest.raises(InputError, match=f"images.{role}: missing; --center {center} needs it"):
+    with pytest.raises(
+        InputError, match=f"images.{role}: missing; the {center} centre needs it"
+    ) as err:
         reconstruct(images, center)  # type: ignore[arg-type]
+    # the core names no flag: the remedy is structured, the CLI words it as --center
+    assert err.value.remedy is Remedy.centroid_center and "--" not in str(err.value)
+    assert "center='centroid'" in str(err.value)
 
 
 def test_centroid_ignores_a_degenerate_rotation_image() -> None:

@@ -25,7 +25,7 @@ from vplan_cli.core.refinement import (
     upper_triangular_factor,
     usable_images,
 )
-from vplan_cli.errors import InputError, StageError
+from vplan_cli.errors import InputError, Remedy, StageError
 
 CENTERS: tuple[Center, ...] = ("centroid", "paper", "origin")
 
@@ -230,8 +230,9 @@ def test_no_convergence_is_a_stage_error() -> None:
     scene = realistic_scene()
     images = noisy(scene, 0.5, 1)
     rec = reconstruct(images, "origin")
-    with pytest.raises(StageError, match=r"did not converge in 2 evaluations.*without --refine"):
+    with pytest.raises(StageError, match=r"did not converge in 2 evaluations") as err:
         refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec, max_evaluations=2)
+    assert err.value.remedy is Remedy.linear and "--refine" not in str(err.value)
 
 
 def test_ids_or_images_that_do_not_match_are_input_errors() -> None:

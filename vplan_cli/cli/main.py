@@ -25,8 +25,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         code = app(args=argv, standalone_mode=False, prog_name="vplan")
     except VplanError as err:
-        typer.echo(f"error: {_one_line(str(err))}", err=True)
-        sys.exit(err.exit_code)
+        from vplan_cli.cli.flags import render
+
+        text, exit_code = render(err)
+        typer.echo(f"error: {_one_line(text)}", err=True)
+        sys.exit(exit_code)
     except typer.Abort:
         typer.echo("error: aborted", err=True)
         sys.exit(1)

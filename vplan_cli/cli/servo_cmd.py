@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from vplan_cli.cli.flags import SETTING_FLAGS
 from vplan_cli.core.jacobian import DepthSource, JacobianSource
 from vplan_cli.core.servo import Inverse, ServoSettings
 from vplan_cli.errors import UsageError
@@ -36,18 +37,6 @@ DepthChoice = DepthSource
 _SETTINGS = ServoSettings()
 """The defaults of the options are the controller's and the estimate's own."""
 _ERRORS = EstimateErrors()
-
-_OPTION = {
-    "gain": "--gain",
-    "step": "--step",
-    "threshold_px": "--threshold",
-    "final_threshold_px": "--final-threshold",
-    "max_iterations": "--max-iterations",
-    "damping": "--damping",
-    "max_joint_step": "--max-joint-step",
-    "stall_window": "--stall-window",
-    "stall_ratio": "--stall-ratio",
-}
 
 
 def servo(
@@ -165,7 +154,7 @@ def servo(
         stall_ratio=stall_ratio,
     )
     for field, problem in settings.problems():
-        raise UsageError(problem, _OPTION[field])
+        raise UsageError(problem, SETTING_FLAGS[field])
     _check_estimate_options(
         jacobian,
         intrinsics_error,

@@ -6,7 +6,7 @@ import numpy as np
 
 from vplan_cli.core.geometry import dehomogenise, homogeneous, rotation_angle_from_eigenvalues
 from vplan_cli.core.reconstruction import ProjectiveReconstruction
-from vplan_cli.errors import DegenerateGeometryError
+from vplan_cli.errors import DegenerateGeometryError, InputError
 
 MAX_ANGLE_RAD = np.pi - 1e-6
 """At θ = π the geodesic between the two orientations is not unique."""
@@ -16,10 +16,13 @@ EIG_COND_MAX = 1e8
 
 
 def sigmas_for(points: int) -> np.ndarray:
-    """σ = step / (N + 1) for steps 0..N+1 (``--points N``, docs/contract.md)."""
+    """σ = step / (N + 1) for steps 0..N+1 (N intermediate points, docs/contract.md).
+
+    Raises:
+        InputError: ``points`` negative.
+    """
     if points < 0:
-        msg = f"--points must be >= 0, got {points}"
-        raise ValueError(msg)
+        raise InputError(f"must be >= 0, got {points}", setting="points")
     return np.arange(points + 2) / (points + 1)
 
 

@@ -23,7 +23,7 @@ from vplan_cli.core.geometry import (
     rotation_angle_from_eigenvalues,
 )
 from vplan_cli.core.roles import REQUIRED_ROLES, ROTATION_ROLES
-from vplan_cli.errors import DegenerateGeometryError, InputError
+from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy
 
 
 class Center(StrEnum):
@@ -63,7 +63,7 @@ MIN_ROTATION_DEG = 1.0
 """A learning rotation below this angle does not define an axis."""
 
 MIN_AXES_ANGLE_DEG = 2.0
-"""The two learning rotations of ``--center origin`` must have axes this far apart
+"""The two learning rotations of the ``origin`` centre must have axes this far apart
 (measured in the whitened feature frame, see :func:`axes_intersection`)."""
 
 COPLANAR_TOL = 1e-6
@@ -376,9 +376,9 @@ def rotation_estimate(
         msg = (
             f"{role}: the learning rotation of {np.degrees(angle):.3g} deg is too small to define "
             f"an axis; rotate the end-effector by more than {MIN_ROTATION_DEG:g} deg "
-            "(20-40 deg works well), or use --center centroid, which needs no rotation"
+            "(20-40 deg works well)"
         )
-        raise DegenerateGeometryError(msg)
+        raise DegenerateGeometryError(msg, remedy=Remedy.centroid_center)
     T = np.linalg.inv(T_inv)
     g0_px, axis_px, s_axis = virtual_image_point(T_inv @ G @ T, T_inv @ g_bar)
     axis = T @ axis_px
@@ -398,7 +398,7 @@ def rotation_estimate(
 def axes_intersection(
     first: RotationEstimate, second: RotationEstimate, w0: np.ndarray
 ) -> tuple[np.ndarray, float]:
-    """Least-squares intersection of the two rotation axis lines (``--center origin``).
+    """Least-squares intersection of the two rotation axis lines (the ``origin`` centre).
 
     Minimises the summed squared distance to both lines ``a_k + λ d_k``,
     ``Σ (I - d d^T) x = Σ (I - d d^T) a``, measured in the frame that whitens the
@@ -449,10 +449,10 @@ def _check_geodesic_exists(G01: np.ndarray) -> np.ndarray:
         msg = (
             f"desired: the projective rotation G01 has negative real eigenvalues ({values}), "
             "so it is not similar to a rotation and has no geodesic: the desired rotation is "
-            "near 180 deg, or the pixel noise is too large for the linear method (try "
-            "--refine, larger learning motions or more features)"
+            "near 180 deg, or the pixel noise is too large for the linear method (try larger "
+            "learning motions or more features)"
         )
-        raise DegenerateGeometryError(msg)
+        raise DegenerateGeometryError(msg, remedy=Remedy.refine)
     return eig
 
 
@@ -486,12 +486,9 @@ def reconstruct(
     center = Center(center)
     for role in required_roles(center):
         if role not in images:
-            alt = (
-                " (or use --center centroid, which needs no rotation image)"
-                if center != "centroid"
-                else ""
-            )
-            raise InputError(f"images.{role}: missing; --center {center} needs it{alt}")
+            remedy = None if center is Center.centroid else Remedy.centroid_center
+            msg = f"images.{role}: missing; the {center} centre needs it"
+            raise InputError(msg, remedy=remedy)
     used = {r: images[r] for r in required_roles(center)}
     ids, px = match_ids(used)
     T = normalising_similarity(np.vstack(list(px.values())))

@@ -50,7 +50,7 @@ from vplan_cli.core.reconstruction import (
     virtual_image_point,
 )
 from vplan_cli.core.roles import ROLES, ROTATION_ROLES
-from vplan_cli.errors import DegenerateGeometryError, InputError, StageError
+from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy, StageError
 
 MAX_EVALUATIONS = 5000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
@@ -598,8 +598,8 @@ def projective_parameters(
     M = model.M
     w1 = (Y @ model.R.T + b) @ M.T
     if np.any(Y[:, 2] <= 0) or np.any(w1[:, 2] <= 0):
-        msg = "refinement: the refined features lie behind the camera; run without --refine"
-        raise StageError(msg)
+        msg = "refinement: the refined features lie behind the camera"
+        raise StageError(msg, remedy=Remedy.linear)
     rotations = {
         role: _rotation_estimate(M, model.rotations[role], origin, Y, T, est)
         for role, est in rec.rotations.items()
@@ -685,10 +685,9 @@ def refine_reconstruction(
     if result.status <= 0 or not np.isfinite(final_rms):
         msg = (
             f"refinement did not converge in {result.nfev} evaluations (reprojection RMS "
-            f"{initial_rms:.3g} -> {final_rms:.3g} px: {result.message}); run without --refine "
-            "for the linear result"
+            f"{initial_rms:.3g} -> {final_rms:.3g} px: {result.message})"
         )
-        raise StageError(msg)
+        raise StageError(msg, remedy=Remedy.linear)
     refined = projective_parameters(model, rec)
     K = None
     if model.rotations:

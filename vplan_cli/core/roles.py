@@ -2,7 +2,7 @@
 
 ``initial`` and ``desired`` are the images of the start and goal poses; ``translated``
 the pure learning translation (§2.1); ``rotated`` and ``rotated2`` the pure learning
-rotations about the end-effector origin (§2.2; the second one for ``--center origin``).
+rotations about the end-effector origin (§2.2; the second one for the ``origin`` centre).
 """
 
 from __future__ import annotations

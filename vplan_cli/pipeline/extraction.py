@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vplan_cli.core.detection import Refinement
-from vplan_cli.errors import InputError, Warn, warner
+from vplan_cli.errors import InputError, Remedy, Warn, warner
 from vplan_cli.io.features import Features, ImageFeatures, Images
 
 if TYPE_CHECKING:
@@ -106,9 +106,8 @@ def extract(
         files = capture.roles()
         listing = "; ".join(f"{files[r].file} ({r}) lacks ids {ids}" for r, ids in missing.items())
         if not allow_missing:
-            raise InputError(
-                f"tags not found in every image: {listing} (--allow-missing drops them)"
-            )
+            msg = f"tags not found in every image: {listing}"
+            raise InputError(msg, remedy=Remedy.allow_missing)
         dropped = sorted(set().union(*(set(v) for v in missing.values())))
         warner(warn)(f"dropped tags {dropped} from every image: {listing}")
         centres = {r: {i: p for i, p in c.items() if i not in dropped} for r, c in centres.items()}

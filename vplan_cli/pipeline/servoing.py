@@ -16,7 +16,7 @@ import numpy as np
 
 from vplan_cli.core.jacobian import DepthSource, JacobianSource
 from vplan_cli.core.servo import ServoSettings
-from vplan_cli.errors import InputError, UsageError, Warn, about, warner
+from vplan_cli.errors import InputError, Remedy, Warn, about, warner
 
 if TYPE_CHECKING:
     from vplan_cli.core.servo import Estimate, Plant, ServoRun
@@ -171,10 +171,10 @@ def servo_setup(
     if start_offset > start_tolerance_px:
         msg = (
             f"step 0 is {start_offset:.3g} px from the initial image of the scene {scene_src} at "
-            f"robot.q_initial (tolerance {start_tolerance_px:g} px, --start-tolerance): was it "
-            "planned for another scene?"
+            f"robot.q_initial (tolerance {start_tolerance_px:g} px): was it planned for another "
+            "scene?"
         )
-        raise InputError(msg, traj_src)
+        raise InputError(msg, traj_src, remedy=Remedy.start_tolerance)
     desired_offset = float(np.linalg.norm(traj.uv[-1] - uv1, axis=1).max())
     if desired_offset > start_tolerance_px:
         emit(
@@ -198,7 +198,8 @@ def controller_estimate(
     """The controller's ``K̂``, ``bT̂_c`` and ``ẑ`` of eq. (46), and their report.
 
     Raises:
-        UsageError: the estimated camera sees the end-effector behind it.
+        InputError: the estimated camera sees the end-effector behind it (``setting``
+            ``camera_rotation_error_deg``).
         InputError: ``planned`` depths asked of a trajectory without (positive) depths.
     """
     from vplan_cli.core.jacobian import depth_scale, perturbed_intrinsics, perturbed_pose
@@ -219,15 +220,15 @@ def controller_estimate(
     if depth is not DepthSource.true:
         scale = depth_scale(bTc_hat, setup.plant.robot.fkine(setup.q0))
         if not scale > 0:
-            msg = "the estimated camera sees the end-effector behind it (--camera-rotation-error)"
-            raise UsageError(msg, "--camera-rotation-error")
+            msg = "the estimated camera sees the end-effector behind it"
+            raise InputError(msg, setting="camera_rotation_error_deg")
         if depth is DepthSource.planned:
             if planned_depths is None or not np.all(np.isfinite(planned_depths)):
-                msg = "has no depth column: use --depth constant or --depth true"
-                raise InputError(msg, setup.trajectory_source)
+                msg = "has no depth column"
+                raise InputError(msg, setup.trajectory_source, remedy=Remedy.depth_not_planned)
             if not np.all(planned_depths > 0):
-                msg = "depth: must be > 0 for --depth planned"
-                raise InputError(msg, setup.trajectory_source)
+                msg = "depth: must be > 0 for planned depths"
+                raise InputError(msg, setup.trajectory_source, remedy=Remedy.depth_not_planned)
             ref_depths = planned_depths * (scale * factor)
         else:
             ref_depths = np.full(setup.trajectory.uv.shape[:2], scale * factor)
@@ -340,7 +341,7 @@ def servo(
 
     settings = ServoSettings() if settings is None else settings
     for name, problem in settings.problems():
-        raise InputError(f"{name}: {problem}")
+        raise InputError(problem, setting=name)
     setup = servo_setup(
         trajectory,
         scene,

@@ -151,7 +151,7 @@ def simulate(
     from vplan_cli.core.simulation import simulate_images
 
     if noise < 0 or not np.isfinite(noise):
-        raise InputError(f"noise must be a finite number >= 0, got {noise}")
+        raise InputError(f"must be a finite number >= 0, got {noise}", setting="noise")
     K = np.asarray(scene.camera.K, dtype=float)
     poses = learning_poses_of(scene)
     uv = simulate_images(
