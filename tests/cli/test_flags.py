@@ -103,3 +103,19 @@ def test_a_missing_rotation_image_names_the_flags(
         f"error: {features}: images.rotated: missing; the paper centre needs it; or use --center "
         "centroid, which needs no rotation image\n"
     )
+
+
+@pytest.mark.parametrize("package", ["core", "pipeline", "plots"])
+def test_the_library_raises_only_the_vplan_hierarchy(package: str) -> None:
+    builtin = {"ValueError", "TypeError", "RuntimeError", "Exception", "KeyError"}
+    bare = [
+        f"{path.name}:{node.lineno}"
+        for path in sorted((PACKAGE / package).glob("*.py"))
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.Raise)
+        and node.exc is not None
+        and isinstance(call := node.exc, ast.Call)
+        and isinstance(call.func, ast.Name)
+        and call.func.id in builtin
+    ]
+    assert bare == [], f"bare built-in exceptions raised: {bare}"

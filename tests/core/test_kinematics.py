@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.kinematics import PEDESTAL_M, manipulator, puma560
+from vplan_cli.errors import InputError
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene
 
@@ -69,5 +70,5 @@ def test_ready_pose_is_a_wrist_singularity() -> None:
 
 
 def test_unknown_model() -> None:
-    with pytest.raises(ValueError, match="unknown robot model 'ur5'"):
+    with pytest.raises(InputError, match="unknown robot model 'ur5'"):
         manipulator("ur5")

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from vplan_cli.errors import InputError, StageError
 from vplan_cli.plots import figures as fg
 
 
@@ -232,11 +233,11 @@ def test_figure_set_is_all_or_nothing(tmp_path: Path) -> None:
 
 def test_figure_set_refuses_a_name_twice_and_unknown_formats(tmp_path: Path) -> None:
     with (
-        pytest.raises(ValueError, match="two figures"),
+        pytest.raises(StageError, match="two figures"),
         fg.FigureSet(tmp_path, "png", dpi=30) as figs,
     ):
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
     assert list(tmp_path.iterdir()) == []  # existed before: kept, and empty
-    with pytest.raises(ValueError, match="unknown figure format 'jpg'"):
+    with pytest.raises(InputError, match="unknown figure format 'jpg'"):
         fg.FigureSet(tmp_path, "jpg")

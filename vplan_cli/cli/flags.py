@@ -38,6 +38,7 @@ SETTING_FLAGS: dict[str, str] = {
     "max_joint_step": "--max-joint-step",
     "stall_window": "--stall-window",
     "stall_ratio": "--stall-ratio",
+    "format": "--format",
 }
 """Stage parameter -> the flag that sets it."""
 

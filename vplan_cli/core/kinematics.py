@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from vplan_cli.errors import InputError
+
 PEDESTAL_M = 0.6718
 """``d1`` of ``models.DH.Puma560``: absent from the 1996 MATLAB model the paper used
 (docs/pitfalls.md)."""
@@ -124,9 +126,9 @@ def manipulator(model: str, remove_pedestal: bool = True) -> Manipulator:
     """The manipulator named by a scene's ``robot.model``.
 
     Raises:
-        ValueError: an unknown model name.
+        InputError: an unknown model name.
     """
     if model == "puma560":
         return puma560(remove_pedestal)
     msg = f"unknown robot model {model!r} (known: puma560)"
-    raise ValueError(msg)
+    raise InputError(msg)

@@ -155,10 +155,7 @@ def servo_setup(
         )
         raise InputError(msg, traj_src)
     with about(scene_src):
-        try:
-            robot = manipulator(scene.robot.model, scene.robot.remove_pedestal)
-        except ValueError as err:
-            raise InputError(str(err)) from None
+        robot = manipulator(scene.robot.model, scene.robot.remove_pedestal)
         by_id = {f.id: f.position for f in scene.features}
         points = np.array([by_id[int(i)] for i in traj.ids], dtype=float)  # id order
         K = np.asarray(scene.camera.K, dtype=float)

@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import numpy as np
 from matplotlib.figure import Figure
 
-from vplan_cli.errors import StageError
+from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.files import atomic_path
 
 FORMATS = ("png", "pdf", "svg")
@@ -479,7 +479,7 @@ class FigureSet:
     def __init__(self, directory: Path, fmt: str = "png", dpi: int = 150) -> None:
         if fmt not in FORMATS:
             msg = f"unknown figure format {fmt!r}, expected one of {', '.join(FORMATS)}"
-            raise ValueError(msg)
+            raise InputError(msg, setting="format")
         self.directory = directory
         self.fmt = fmt
         self.dpi = dpi
@@ -518,7 +518,7 @@ class FigureSet:
         path = self.target(name)
         if path in self.paths:
             msg = f"two figures would be written to {path}"
-            raise ValueError(msg)
+            raise StageError(msg)
         try:
             tmp = self._stack.enter_context(atomic_path(path))
             fig.savefig(tmp, format=self.fmt, dpi=self.dpi)
