@@ -127,3 +127,35 @@ def test_model_reproduces_the_desired_image_without_blending(scene: TrueScene) -
         np.testing.assert_allclose(end[0, :, :2], scene.images["desired"], atol=1e-7, rtol=0)
         assert rec.fits["desired"].residual_max_px < 1e-7
         assert rec.fits["translated"].residual_max_px < 1e-7
+
+
+@settings(SETTINGS, max_examples=15)
+@given(scene=true_scenes())
+def test_named_results_of_eq_18_24_in_pixel_frame(scene: TrueScene) -> None:
+    """``depths_from_translation`` and ``projective_motion`` by field, against the truth
+    (fed pixel homogeneous points: the normalised frame is then the pixel frame)."""
+    from vplan_cli.core.geometry import homogeneous
+    from vplan_cli.core.reconstruction import depths_from_translation, projective_motion
+
+    truth = _truth(scene)
+    K, cR0, ct0 = scene.K, scene.cT0[:3, :3], scene.cT0[:3, 3]
+    t, Kt = scene.motions.translation, K @ cR0 @ scene.motions.translation
+    p0, pt = homogeneous(scene.images["initial"]), homogeneous(scene.images["translated"])
+    tr = depths_from_translation(p0, pt)
+    scale = truth["z0"].mean()
+    np.testing.assert_allclose(tr.z0 * scale, truth["z0"], rtol=1e-8)
+    translated = scene.camera_points(scene.cT0 @ np.block([[np.eye(3), t[:, None]], [0, 0, 0, 1]]))
+    np.testing.assert_allclose(tr.zt * scale, translated[:, 2], rtol=1e-8)
+    np.testing.assert_allclose(tr.g_t * scale, Kt, rtol=1e-7, atol=1e-7 * np.abs(Kt).max())
+    assert tr.singular_values.shape == (2 * len(p0),)
+    assert tr.singular_values[-1] < 1e-8 * tr.singular_values[0]
+
+    motion = projective_motion(tr.z0[:, None] * p0, homogeneous(scene.images["desired"]), "desired")
+    np.testing.assert_allclose(
+        motion.G, truth["G01"], rtol=1e-7, atol=1e-7 * np.abs(truth["G01"]).max()
+    )
+    np.testing.assert_allclose(motion.z * scale, truth["z1"], rtol=1e-7)
+    b = K @ ct0 + truth["g01"] - truth["G01"] @ K @ ct0
+    np.testing.assert_allclose(motion.b * scale, b, rtol=1e-6, atol=1e-9 * np.abs(K).max())
+    G, _, _, s = motion  # still a tuple
+    assert G is motion.G and len(s) == 12 + len(p0)

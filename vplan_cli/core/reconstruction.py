@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -72,7 +73,12 @@ COPLANAR_TOL = 1e-6
 
 @dataclass(frozen=True)
 class LinearFit:
-    """Diagnostics of one homogeneous linear system and of its reprojection."""
+    """Diagnostics of one homogeneous linear system and of its reprojection.
+
+    Attributes:
+        singular_values: the system's singular values, descending; the last is the null space.
+        residual_px: (N,) reprojection error of each feature in that image, pixels.
+    """
 
     singular_values: np.ndarray
     residual_px: np.ndarray
@@ -90,7 +96,23 @@ class LinearFit:
 
 @dataclass(frozen=True)
 class RotationEstimate:
-    """``G0r`` and ``g_bar`` of one pure learning rotation (eq. 22–23), normalised space."""
+    """``G0r`` and ``g_bar`` of one pure learning rotation (eq. 22–23).
+
+    Every vector and matrix is in the solver's *normalised* frame (``T`` applied:
+    ``p' = T p`` with ``T`` = :attr:`ProjectiveReconstruction.normalisation`), unlike the
+    pixel-frame fields of :class:`ProjectiveReconstruction`.
+
+    Attributes:
+        G: (3, 3) projective rotation ``G0r``, normalised frame, real eigenvalue 1.
+        g_bar: (3,) ``ḡ = (I - G0r) g0`` of eq. (23), normalised homogeneous coordinates.
+        depths: (N,) depths of the rotated image, in the scale of the initial depths (mean 1).
+        angle_rad: θ of the rotation from the eigenvalues of ``G``, rad.
+        eigenvalues: (3,) complex eigenvalues of ``G`` (frame-independent).
+        axis: (3,) unit direction of the axis' image point, normalised frame.
+        point_on_axis: (3,) the κ = 0 point ``g0`` on the axis (§2.2), normalised frame.
+        axis_singular_values: (3,) of ``I - G0r`` in pixels, descending; the last is ~0.
+        fit: the linear system's singular values and its reprojection residual (pixels).
+    """
 
     G: np.ndarray
     g_bar: np.ndarray
@@ -105,7 +127,30 @@ class RotationEstimate:
 
 @dataclass(frozen=True)
 class ProjectiveReconstruction:
-    """The projective motion parameters of eq. (10), in pixels, and how well they were fixed."""
+    """The projective motion parameters of eq. (10) and how well they were fixed.
+
+    The parameters are in *pixel* homogeneous coordinates (``w = z [u, v, 1]``, depths
+    scaled so that the initial depths have mean 1); ``normalisation`` is the similarity
+    ``T`` of the solver's normalised frame, in which :attr:`rotations` are given.
+
+    Attributes:
+        ids: (N,) feature ids; every per-feature array is in this order.
+        center: the point of the end-effector moved in a straight line.
+        initial_points: (N, 2) observed ``p_i^0``, pixels.
+        desired_points: (N, 2) observed ``p_i^1``, pixels.
+        initial_depths: (N,) ``z_i^0`` up to scale, mean 1 (unitless).
+        desired_depths: (N,) ``z_i^1`` in the same scale.
+        G01: (3, 3) projective rotation of eq. (11), pixel frame, real eigenvalue 1.
+        g0: (3,) virtual image point of the centre, eq. (12), pixel homogeneous (scaled).
+        g01: (3,) virtual epipole, eq. (13), pixel homogeneous (scaled).
+        normalisation: (3, 3) ``T``: pixels -> normalised frame (a similarity).
+        rotation_angle_rad: θ of eq. (27), rad.
+        G01_eigenvalues: (3,) complex eigenvalues of ``G01`` (frame-independent).
+        fits: by role, the linear systems' singular values and pixel residuals.
+        rotations: by rotation role, the learning rotations (normalised frame).
+        axes_min_eigenvalue: for the ``origin`` centre, the smallest eigenvalue of the axes'
+            intersection system (``1 - |cos φ|`` for axes at angle φ), else ``None``.
+    """
 
     ids: np.ndarray
     center: Center
@@ -202,17 +247,29 @@ def _real_eigenvalue(G: np.ndarray) -> complex:
 # --------------------------------------------------------------------------- §2.1
 
 
-def depths_from_translation(
-    p0: np.ndarray, pt: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+class TranslationDepths(NamedTuple):
+    """What a pure learning translation fixes (eq. 18–21), in the solver's normalised frame.
+
+    Attributes:
+        z0: (N,) depths of the initial image up to scale, mean 1 (unitless).
+        zt: (N,) depths of the translated image, same scale.
+        g_t: (3,) the virtual translation ``g0^t`` of eq. (18): ``zt p_t = z0 p_0 + g_t``,
+            normalised homogeneous coordinates in the depths' scale.
+        singular_values: (2N,) of the system of eq. (21), descending; the last is ~0.
+    """
+
+    z0: np.ndarray
+    zt: np.ndarray
+    g_t: np.ndarray
+    singular_values: np.ndarray
+
+
+def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> TranslationDepths:
     """Depths ``Z0, Zt`` up to scale from a pure translation, eq. (18)–(21).
 
     Args:
         p0: (N, 3) normalised homogeneous points of the initial image.
         pt: (N, 3) the same points after the pure translation.
-
-    Returns:
-        ``z0`` (mean 1), ``zt``, the virtual translation ``g0^t`` of eq. (18), the singular values.
     """
     N = len(p0)
 
@@ -241,7 +298,7 @@ def depths_from_translation(
         )
         raise DegenerateGeometryError(msg)
     g_t = np.mean(zt[:, None] * pt - z0[:, None] * p0, axis=0)
-    return z0, zt, g_t, s
+    return TranslationDepths(z0=z0, zt=zt, g_t=g_t, singular_values=s)
 
 
 def _check_motion_signal(
@@ -283,18 +340,29 @@ def _check_parallax(p0_px: np.ndarray, pt_px: np.ndarray, fit: LinearFit) -> Non
 # --------------------------------------------------------------------------- §2.2, §2.3
 
 
-def projective_motion(
-    w0: np.ndarray, p: np.ndarray, role: str
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+class ProjectiveMotion(NamedTuple):
+    """``z_i p_i = G w_i + b`` (eq. 23, 24) in the solver's normalised frame.
+
+    Attributes:
+        G: (3, 3) projective rotation, real eigenvalue 1.
+        b: (3,) offset, normalised homogeneous coordinates in the depths' scale.
+        z: (N,) depths of the moved image, in the scale of ``w`` (initial depths mean 1).
+        singular_values: (12 + N,) of the linear system, descending; the last is ~0.
+    """
+
+    G: np.ndarray
+    b: np.ndarray
+    z: np.ndarray
+    singular_values: np.ndarray
+
+
+def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> ProjectiveMotion:
     """``G, b, z`` with ``z_i p_i = G w_i + b``, eq. (23) and (24), normalised to eigenvalue one.
 
     Args:
-        w0: (N, 3) scaled initial points ``z_i^0 p_i^0`` (normalised space).
+        w0: (N, 3) scaled initial points ``z_i^0 p_i^0`` (normalised frame).
         p: (N, 3) normalised homogeneous points of the moved image.
         role: the image's role, for messages.
-
-    Returns:
-        ``G`` (3x3) with real eigenvalue 1, ``b`` (3,), depths ``z`` (N,), singular values.
     """
     N = len(w0)
     centre = w0.mean(axis=0)
@@ -336,7 +404,7 @@ def projective_motion(
             "one, or the ids do not match"
         )
         raise DegenerateGeometryError(msg)
-    return G, b - G @ centre, z, s
+    return ProjectiveMotion(G=G, b=b - G @ centre, z=z, singular_values=s)
 
 
 def virtual_image_point(
@@ -366,7 +434,8 @@ def rotation_estimate(
     Raises:
         DegenerateGeometryError: the rotation is too small to define an axis.
     """
-    G, g_bar, z, s = projective_motion(w0, pr, role)
+    motion = projective_motion(w0, pr, role)
+    G, g_bar, z, s = motion.G, motion.b, motion.z, motion.singular_values
     residual = _pixel_residuals(w0 @ G.T + g_bar, pr_px, T_inv)
     p0_px = dehomogenise(w0 @ T_inv.T)
     _check_motion_signal(role, p0_px, pr_px, LinearFit(s, residual), "rotation")
@@ -495,16 +564,24 @@ def reconstruct(
     T_inv = np.linalg.inv(T)
     p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
 
-    z0, _, g_t, s_t = depths_from_translation(p["initial"], p["translated"])
+    tr = depths_from_translation(p["initial"], p["translated"])
+    z0 = tr.z0
     w0 = z0[:, None] * p["initial"]
-    fits = {"translated": LinearFit(s_t, _pixel_residuals(w0 + g_t, px["translated"], T_inv))}
+    fits = {
+        "translated": LinearFit(
+            tr.singular_values, _pixel_residuals(w0 + tr.g_t, px["translated"], T_inv)
+        )
+    }
     _check_motion_signal(
         "translated", px["initial"], px["translated"], fits["translated"], "translation"
     )
     _check_parallax(px["initial"], px["translated"], fits["translated"])
 
-    G01, b01, z1, s1 = projective_motion(w0, p["desired"], "desired")
-    fits["desired"] = LinearFit(s1, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv))
+    desired = projective_motion(w0, p["desired"], "desired")
+    G01, b01, z1 = desired.G, desired.b, desired.z
+    fits["desired"] = LinearFit(
+        desired.singular_values, _pixel_residuals(w0 @ G01.T + b01, px["desired"], T_inv)
+    )
     eig = _check_geodesic_exists(G01)
 
     rotations: dict[str, RotationEstimate] = {}

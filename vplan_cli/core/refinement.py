@@ -330,10 +330,10 @@ def initial_model(px: dict[str, np.ndarray], rec: ProjectiveReconstruction) -> R
             motions[role] = (est.G, est.depths)
         else:
             try:
-                G, _, z, _ = projective_motion(w0, p[role], role)
+                motion = projective_motion(w0, p[role], role)
             except DegenerateGeometryError:
                 continue
-            motions[role] = (G, z)
+            motions[role] = (motion.G, motion.z)
     Gs = [G01, *(G for G, _ in motions.values())]
     subsets = [Gs] + ([list(pair) for pair in combinations(Gs, 2)] if len(Gs) > 2 else [])
     conics = []
