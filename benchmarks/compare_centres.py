@@ -16,11 +16,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.scenes import fit_pose
-from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import CENTERS, reconstruct
-from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
+from vplan_cli import pipeline
+from vplan_cli.core.reconstruction import CENTERS
 from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.io.scene import Scene
 
 SCENE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
 
@@ -28,13 +27,9 @@ SCENE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
 def main() -> None:
     scene = read_model(SCENE, Scene)
     K, bTc = np.asarray(scene.camera.K), scene.camera.pose.matrix()
-    poses = learning_poses(
-        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
-    )
-    uv = simulate_images(K, bTc, poses, scene.model_points())
-    images = as_point_maps(scene.feature_ids(), uv)
+    poses = pipeline.learning_poses_of(scene)
+    features = pipeline.simulate(scene).features
     model = scene.model_points()
-    sigmas = sigmas_for(60)
     print(
         f"paper scene, 60 points; straight-line distance of the end-effector origin "
         f"{np.linalg.norm(poses['desired'][:3, 3] - poses['initial'][:3, 3]):.3f} m"
@@ -43,9 +38,8 @@ def main() -> None:
         f"{'centre':<10}{'EE path m':>10}{'max detour m':>14}{'image u range px':>20}{'image v range px':>20}"
     )
     for center in CENTERS:
-        rec = reconstruct(images, center)
-        planned = plan_reconstruction(rec, sigmas)
-        origins = np.array([(bTc @ fit_pose(K, model, p[:, :2]).cTe)[:3, 3] for p in planned])
+        planned = pipeline.plan(pipeline.reconstruct(features, center), 60).uv
+        origins = np.array([(bTc @ fit_pose(K, model, p).cTe)[:3, 3] for p in planned])
         a, b = origins[0], origins[-1]
         d = (b - a) / np.linalg.norm(b - a)
         rel = origins - a

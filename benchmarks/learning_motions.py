@@ -18,34 +18,26 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.scenes import fit_pose
-from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import Center, reconstruct
-from vplan_cli.core.simulation import (
-    LearningMotions,
-    as_point_maps,
-    learning_poses,
-    simulate_images,
-)
+from vplan_cli import pipeline
+from vplan_cli.core.reconstruction import Center
 from vplan_cli.errors import VplanError
 from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene
+from vplan_cli.io.scene import AxisAngle, Learning, Scene
 
 SCENE = read_model(Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json", Scene)
 
 
-def trial(motions: LearningMotions, center: Center, sigma: float, seeds: int) -> str:
-    K, bTc, model = np.asarray(SCENE.camera.K), SCENE.camera.pose.matrix(), SCENE.model_points()
-    poses = learning_poses(SCENE.initial_pose.matrix(), SCENE.desired_pose.matrix(), motions)
+def trial(learning: Learning, center: Center, sigma: float, seeds: int) -> str:
+    scene = SCENE.model_copy(update={"learning": learning})
+    K, model = np.asarray(scene.camera.K), scene.model_points()
     residuals = []
     for seed in range(seeds):
-        uv = simulate_images(K, bTc, poses, model, sigma, np.random.default_rng(seed))
         try:
-            plan = plan_reconstruction(
-                reconstruct(as_point_maps(SCENE.feature_ids(), uv), center), sigmas_for(10)
-            )
+            features = pipeline.simulate(scene, sigma, seed).features
+            plan = pipeline.plan(pipeline.reconstruct(features, center), 10).uv
         except VplanError:
             continue
-        residuals.append(np.median([fit_pose(K, model, p[:, :2]).rms_px for p in plan[1:-1]]))
+        residuals.append(np.median([fit_pose(K, model, p).rms_px for p in plan[1:-1]]))
     ok = f"{len(residuals)}/{seeds}"
     return f"{ok:>6} {np.median(residuals):>8.2f}" if residuals else f"{ok:>6} {'-':>8}"
 
@@ -59,18 +51,25 @@ def main() -> None:
     print("learning translation along (1, 1, 1)/√3, centroid centre (no rotation used)")
     print(f"{'translation':<14}{head}")
     for metres in (0.05, 0.1, 0.17, 0.3, 0.5):
-        m = LearningMotions(translation=np.full(3, metres / np.sqrt(3)), rotation=np.zeros(3))
+        m = Learning(
+            translation=[metres / np.sqrt(3)] * 3, rotation=AxisAngle(axis=[0, 0, 1], angle_deg=0)
+        )
         print(
-            f"{metres:<14.2f}" + "".join(f"  {trial(m, 'centroid', s, args.seeds)}" for s in sigmas)
+            f"{metres:<14.2f}"
+            + "".join(f"  {trial(m, Center.centroid, s, args.seeds)}" for s in sigmas)
         )
     print("\nlearning rotations about z and x (both), 17 cm translation, origin centre")
     print(f"{'rotation deg':<14}{head}")
     for degrees in (5, 10, 20, 30, 45):
-        r = np.radians(degrees)
-        m = LearningMotions(
-            translation=np.full(3, 0.1), rotation=np.array([0, 0, r]), rotation2=np.array([r, 0, 0])
+        m = Learning(
+            translation=[0.1, 0.1, 0.1],
+            rotation=AxisAngle(axis=[0, 0, 1], angle_deg=degrees),
+            rotation2=AxisAngle(axis=[1, 0, 0], angle_deg=degrees),
         )
-        print(f"{degrees:<14}" + "".join(f"  {trial(m, 'origin', s, args.seeds)}" for s in sigmas))
+        print(
+            f"{degrees:<14}"
+            + "".join(f"  {trial(m, Center.origin, s, args.seeds)}" for s in sigmas)
+        )
 
 
 if __name__ == "__main__":
