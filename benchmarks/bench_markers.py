@@ -17,11 +17,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from vplan_cli import pipeline
 from vplan_cli.core.detection import detect_tags
 from vplan_cli.core.rendering import render_tags, sensor_image, tag_models, tag_views
-from vplan_cli.core.simulation import learning_poses, simulate_images
 from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.io.scene import Scene
 
 SCENE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "workcell.json"
 NOISE_GREY = (0.0, 1.0, 2.0, 4.0)
@@ -38,11 +38,10 @@ def main() -> None:
     assert scene.markers is not None and scene.camera.width and scene.camera.height
     K = np.asarray(scene.camera.K, dtype=float)
     bTc = scene.camera.pose.matrix()
-    poses = learning_poses(
-        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
-    )
+    poses = pipeline.learning_poses_of(scene)
     ids = scene.feature_ids()
-    truth = simulate_images(K, bTc, poses, scene.model_points())
+    exact = pipeline.simulate(scene, render=False).features.roles()
+    truth = {role: np.array([[p.u, p.v] for p in img.points]) for role, img in exact.items()}
     models = tag_models(ids, scene.model_points(), *scene.tag_axes(), scene.markers.size_m)
     background = scene.imaging.background_grey if scene.imaging else 128
     t0 = time.perf_counter()

@@ -11,13 +11,11 @@ import tempfile
 import timeit
 from pathlib import Path
 
-import numpy as np
-
+from vplan_cli import pipeline
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
+from vplan_cli.core.reconstruction import CENTERS, reconstruct
 from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.io.scene import Scene
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE = REPO / "data" / "scenes" / "paper.json"
@@ -30,23 +28,24 @@ def best_of(fn: object, number: int = 200, repeat: int = 7) -> float:
 
 def main() -> None:
     scene = read_model(SCENE, Scene)
-    poses = learning_poses(
-        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
-    )
-    uv = simulate_images(
-        np.asarray(scene.camera.K), scene.camera.pose.matrix(), poses, scene.model_points()
-    )
-    images = as_point_maps(scene.feature_ids(), uv)
+    features = pipeline.simulate(scene).features
+    images = {role: img.as_dict() for role, img in features.roles().items()}
     sigmas = sigmas_for(80)
 
     print("in-process, paper scene, 8 features, 80 intermediate points (82 steps)")
-    print(f"{'centre':<10}{'reconstruct':>14}{'plan':>12}{'total':>12}")
-    for center in ("centroid", "origin", "paper"):
-        rec = reconstruct(images, center)  # type: ignore[arg-type]
+    print("core: reconstruct + plan_reconstruction; API: pipeline.reconstruct + pipeline.plan")
+    print("(with the file models: Features in, Params, Trajectory out)")
+    print(f"{'centre':<10}{'reconstruct':>14}{'plan':>12}{'total':>12}{'API total':>12}")
+    for center in CENTERS:
+        rec = reconstruct(images, center)
         t_rec = best_of(lambda c=center: reconstruct(images, c))  # type: ignore[misc]
         t_plan = best_of(lambda r=rec: plan_reconstruction(r, sigmas))  # type: ignore[misc]
+        t_api = best_of(
+            lambda c=center: pipeline.plan(pipeline.reconstruct(features, c), 80)  # type: ignore[misc]
+        )
         print(
-            f"{center:<10}{t_rec * 1e3:>11.3f} ms{t_plan * 1e3:>9.3f} ms{(t_rec + t_plan) * 1e3:>9.3f} ms"
+            f"{center:<10}{t_rec * 1e3:>11.3f} ms{t_plan * 1e3:>9.3f} ms"
+            f"{(t_rec + t_plan) * 1e3:>9.3f} ms{t_api * 1e3:>9.3f} ms"
         )
 
     vplan = [sys.executable, "-m", "vplan_cli"]

@@ -23,16 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from vplan_cli import pipeline
 from vplan_cli.core.geometry import invert, skew
 from vplan_cli.core.jacobian import FeatureJacobian, feature_jacobian_literal
-from vplan_cli.core.kinematics import puma560
-from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.servo import Plant, ServoSettings, servo
-from vplan_cli.core.simulation import learning_poses, simulate_images
 from vplan_cli.io.files import read_model
-from vplan_cli.io.params import Params
-from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.io.scene import Scene
 
 SCENE_PATH = Path(__file__).resolve().parents[1] / "data" / "scenes" / "paper.json"
 
@@ -84,30 +79,15 @@ def main() -> None:
     args = parser.parse_args()
 
     scene = read_model(SCENE_PATH, Scene)
-    assert scene.robot is not None
-    robot = puma560()
-    K = np.asarray(scene.camera.K, dtype=float)
-    bTc = scene.camera.pose.matrix()
-    cTb = invert(bTc)
-    P = scene.model_points()
-    plant = Plant(robot=robot, K=K, bTc=bTc, model_points=P)
-    poses = learning_poses(
-        scene.initial_pose.matrix(), scene.desired_pose.matrix(), learning_motions(scene)
-    )
-    images = simulate_images(K, bTc, poses, P)
-    ids = scene.feature_ids()
-    dicts = {
-        r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)}
-        for r, uv in images.items()
-    }
-    uv = plan_image_trajectory(
-        sigmas=sigmas_for(60), **Params.of(reconstruct(dicts, "centroid")).arrays()
-    )[..., :2]
-    q0 = np.asarray(scene.robot.q_initial, dtype=float)
+    trajectory = pipeline.plan(pipeline.reconstruct(pipeline.simulate(scene).features), 60)
+    setup = pipeline.servo_setup(trajectory, scene)
+    plant, q0, uv = setup.plant, setup.q0, trajectory.uv
+    robot, K, P = plant.robot, plant.K, plant.model_points
+    cTb = invert(plant.bTc)
 
     per_iter = []
     for _ in range(args.repeats):
-        run = servo(plant, q0, uv, ServoSettings())
+        run = pipeline.servo(trajectory, scene).run  # wall_time_s: the loop alone
         per_iter.append(run.wall_time_s / run.iterations * 1e6)
     print(f"servo loop, 60 points, {run.iterations} iterations ({run.stop_reason}):")
     print(
