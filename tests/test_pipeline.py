@@ -143,8 +143,20 @@ def test_servo_refuses_what_does_not_belong_together(scene: Scene) -> None:
     with pytest.raises(InputError, match="step 0 is") as err:
         pipeline.servo(other, scene, trajectory_source="t.csv")
     assert err.value.source == "t.csv"
-    with pytest.raises(InputError, match="gain"):
+    with pytest.raises(InputError, match="gain") as err:
         pipeline.servo(traj, scene, ServoSettings(gain=-1.0))
+    assert err.value.setting == "gain"
+    for bad, field in (
+        (pipeline.EstimateErrors(intrinsics_error=1.5), "intrinsics_error"),
+        (pipeline.EstimateErrors(depth_error=-1.0), "depth_error"),
+        (
+            pipeline.EstimateErrors(camera_rotation_error_deg=float("nan")),
+            "camera_rotation_error_deg",
+        ),
+    ):
+        with pytest.raises(InputError) as err:
+            pipeline.servo(traj, scene, estimate=bad)
+        assert err.value.setting == field
 
 
 def test_servo_warnings_go_to_the_callback_or_python_warnings(scene: Scene) -> None:

@@ -226,10 +226,14 @@ def _check_estimate_options(
             raise UsageError("needs --jacobian estimated", option)
     if jacobian is JacobianChoice.true and depth is not None:
         raise UsageError("needs --jacobian estimated", "--depth")
-    if not -1.0 < intrinsics_error < 1.0:
-        raise UsageError(f"must be in (-1, 1), got {intrinsics_error}", "--intrinsics-error")
-    if depth_error <= -1.0:
-        raise UsageError(f"must be > -1, got {depth_error}", "--depth-error")
+    errors = EstimateErrors(
+        intrinsics_error=intrinsics_error,
+        camera_rotation_error_deg=rotation_deg,
+        camera_translation_error_m=translation_m,
+        depth_error=depth_error,
+    )
+    for field, problem in errors.problems():
+        raise UsageError(problem, SETTING_FLAGS[field])
 
 
 def _write_log(out: Path, record: RunRecord) -> None:

@@ -47,6 +47,26 @@ class EstimateErrors:
     depth: DepthSource = DepthSource.planned
     depth_error: float = 0.0
 
+    def problems(self) -> list[tuple[str, str]]:
+        """``(field, what is wrong)`` for every invalid error (empty when valid)."""
+        out: list[tuple[str, str]] = []
+        values = {
+            "intrinsics_error": self.intrinsics_error,
+            "camera_rotation_error_deg": self.camera_rotation_error_deg,
+            "camera_translation_error_m": self.camera_translation_error_m,
+            "depth_error": self.depth_error,
+        }
+        out += [
+            (k, f"must be a finite number, got {v}")
+            for k, v in values.items()
+            if not math.isfinite(v)
+        ]
+        if math.isfinite(self.intrinsics_error) and not -1.0 < self.intrinsics_error < 1.0:
+            out.append(("intrinsics_error", f"must be in (-1, 1), got {self.intrinsics_error}"))
+        if self.depth_error <= -1.0:
+            out.append(("depth_error", f"must be > -1, got {self.depth_error}"))
+        return out
+
 
 @dataclass(frozen=True)
 class ServoSetup:
@@ -337,7 +357,7 @@ def servo(
     from vplan_cli.core.servo import servo as run_servo
 
     settings = ServoSettings() if settings is None else settings
-    for name, problem in settings.problems():
+    for name, problem in [*settings.problems(), *(estimate.problems() if estimate else [])]:
         raise InputError(problem, setting=name)
     setup = servo_setup(
         trajectory,
