@@ -16,11 +16,14 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from tests.scenes import fit_pose
+from tests.scenes import TrueScene, fit_pose, true_scenes
 from vplan_cli import pipeline
 from vplan_cli.core.geometry import project
 from vplan_cli.core.jacobian import DepthSource
+from vplan_cli.core.reconstruction import Center
 from vplan_cli.core.servo import ServoSettings
 from vplan_cli.core.simulation import features_in_camera
 from vplan_cli.errors import InputError, VplanError, VplanWarning
@@ -246,3 +249,48 @@ def test_the_light_stages_import_no_heavy_module() -> None:
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert res.stdout.strip().splitlines()[-1] == "HEAVY="
+
+
+def _scene_of(truth: TrueScene) -> Scene:
+    """A scene file model of a random true scene (camera frame = base frame)."""
+
+    def pose(T: np.ndarray) -> dict[str, Any]:
+        return {"translation": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist()}
+
+    def axis_angle(rotvec: np.ndarray) -> dict[str, Any]:
+        angle = float(np.linalg.norm(rotvec))
+        return {"axis": (rotvec / angle).tolist(), "angle_deg": float(np.degrees(angle))}
+
+    m = truth.motions
+    return Scene.model_validate(
+        {
+            "name": "random",
+            "camera": {"K": truth.K.tolist(), "pose": pose(np.eye(4))},
+            "features": [
+                {"id": int(i), "position": p.tolist()}
+                for i, p in zip(truth.ids, truth.model, strict=True)
+            ],
+            "initial_pose": pose(truth.cT0),
+            "desired_pose": pose(truth.cT1),
+            "learning": {
+                "translation": m.translation.tolist(),
+                "rotation": axis_angle(m.rotation),
+                "rotation2": None if m.rotation2 is None else axis_angle(m.rotation2),
+            },
+        }
+    )
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=list(HealthCheck))
+@given(truth=true_scenes(max_desired_deg=120.0), center=st.sampled_from(list(Center)))
+def test_random_scenes_through_the_api_plan_rigid_motions(truth: TrueScene, center: Center) -> None:
+    scene = _scene_of(truth)
+    features = pipeline.simulate(scene).features
+    np.testing.assert_allclose(
+        [[p.u, p.v] for p in features.images.initial.points], truth.images["initial"], atol=1e-9
+    )
+    traj = pipeline.plan(pipeline.reconstruct(features, center), 5)
+    np.testing.assert_allclose(traj.uv[0], truth.images["initial"], atol=1e-9)
+    np.testing.assert_allclose(traj.uv[-1], truth.images["desired"], atol=1e-9)
+    for uv in traj.uv:
+        assert fit_pose(truth.K, truth.model, uv).rms_px < 1e-6
