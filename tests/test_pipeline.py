@@ -294,3 +294,26 @@ def test_random_scenes_through_the_api_plan_rigid_motions(truth: TrueScene, cent
     np.testing.assert_allclose(traj.uv[-1], truth.images["desired"], atol=1e-9)
     for uv in traj.uv:
         assert fit_pose(truth.K, truth.model, uv).rms_px < 1e-6
+
+
+def test_the_pipeline_knows_nothing_of_typer_and_prints_nothing() -> None:
+    import ast
+
+    for path in sorted((REPO / "vplan_cli" / "pipeline").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        imported = {
+            alias.name.split(".")[0]
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Import | ast.ImportFrom)
+            for alias in (
+                node.names if isinstance(node, ast.Import) else [ast.alias(node.module or "")]
+            )
+        }
+        assert not imported & {"typer", "rich", "click"}, path.name
+        assert "vplan_cli.cli" not in path.read_text(), path.name
+        calls = [
+            n.func.id
+            for n in ast.walk(tree)
+            if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)
+        ]
+        assert "print" not in calls, path.name
