@@ -43,7 +43,7 @@ REMEDY_TEXT: dict[Remedy, str] = {
     Remedy.refine: "or try refine=True",
     Remedy.linear: "reconstruct with refine=False for the linear result",
     Remedy.allow_missing: "allow_missing=True drops them",
-    Remedy.start_tolerance: "if not, raise start_tolerance_px",
+    Remedy.start_tolerance: "if it is not, raise start_tolerance_px",
     Remedy.depth_not_planned: "use depth 'constant' or 'true'",
 }
 """How the library words each remedy (the CLI has its own table, with flags)."""

@@ -14,7 +14,7 @@ REMEDY_FLAGS: dict[Remedy, str] = {
     Remedy.refine: "or try --refine",
     Remedy.linear: "run without --refine for the linear result",
     Remedy.allow_missing: "--allow-missing drops them",
-    Remedy.start_tolerance: "if not, raise --start-tolerance",
+    Remedy.start_tolerance: "if it is not, raise --start-tolerance",
     Remedy.depth_not_planned: "use --depth constant or --depth true",
 }
 

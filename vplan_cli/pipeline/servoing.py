@@ -188,8 +188,8 @@ def servo_setup(
     if start_offset > start_tolerance_px:
         msg = (
             f"step 0 is {start_offset:.3g} px from the initial image of the scene {scene_src} at "
-            f"robot.q_initial (tolerance {start_tolerance_px:g} px): was it planned for another "
-            "scene?"
+            f"robot.q_initial (tolerance {start_tolerance_px:g} px): it looks planned for another "
+            "scene"
         )
         raise InputError(msg, traj_src, remedy=Remedy.start_tolerance)
     desired_offset = float(np.linalg.norm(traj.uv[-1] - uv1, axis=1).max())
