@@ -89,10 +89,14 @@ class Params(Model):
         description="z_i^0 up to scale (mean 1)"
     )
     desired_depths: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]]
-    G01: Matrix3 = Field(description="projective rotation, eq. (11)")
-    g0: Vec3 = Field(description="virtual image point of the centre, eq. (12)")
-    g01: Vec3 = Field(description="virtual epipole, eq. (13)")
-    normalisation: Matrix3 = Field(description="conditioning similarity T used by the solver")
+    G01: Matrix3 = Field(description="projective rotation, eq. (11), pixel frame, eigenvalue 1")
+    g0: Vec3 = Field(
+        description="virtual image point of the centre, eq. (12), pixel homogeneous, depth scale"
+    )
+    g01: Vec3 = Field(description="virtual epipole, eq. (13), pixel homogeneous, depth scale")
+    normalisation: Matrix3 = Field(
+        description="conditioning similarity T used by the solver: pixels -> normalised frame"
+    )
     rotation_angle_deg: FiniteFloat = Field(description="θ of eq. (27)")
     G01_eigenvalues: list[Complex]
     fits: dict[str, FitReport]
