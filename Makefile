@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell figures schemas lint typecheck bench bench-accuracy clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-accuracy bench-inview clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -69,6 +69,20 @@ demo-workcell: $(STAMP)
 	$(VPLAN) plan $(WC)/params.json --points $(POINTS) --out $(WC)/trajectory.csv
 	$(VPLAN) servo $(WC)/trajectory.csv --scene $(WORKCELL) --out $(WC)/run.mcap --summary $(WC)/summary.json
 
+## Issue 12: the workcell with a desired pose whose default plan leaves the 1280x1024 image.
+## plan --keep-in-view finds a rigid plan inside, the servo follows it; figure with the image drawn.
+EDGE   ?= data/scenes/workcell_edge.json
+IV     := $(OUT)/inview
+MARGIN ?= 20
+demo-inview: $(STAMP)
+	$(VPLAN) simulate $(EDGE) --out $(IV)/sim
+	$(VPLAN) reconstruct $(IV)/sim/features.json --out $(IV)/params.json
+	$(VPLAN) plan $(IV)/params.json --points $(POINTS) --out $(IV)/default.csv
+	$(VPLAN) plan $(IV)/params.json --points $(POINTS) --keep-in-view auto --margin $(MARGIN) --out $(IV)/kept.csv
+	$(VPLAN) servo $(IV)/kept.csv --scene $(EDGE) --out $(IV)/kept.mcap --summary $(IV)/kept.json
+	$(PY) -m vplan_cli.plots.inview --default $(IV)/default.csv --kept $(IV)/kept.csv --run $(IV)/kept.mcap \
+	  --size 1280x1024 --margin $(MARGIN) --out $(IV)/kept_in_view.png
+
 ## Regenerate schemas/*.json from the pydantic models.
 schemas: $(STAMP)
 	$(PY) -m vplan_cli.io.schemas schemas
@@ -82,6 +96,10 @@ typecheck: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plan.py
 	$(PY) benchmarks/bench_servo.py
+
+## plan --keep-in-view over random scenes: how often the default leaves, success vs a brute force, time.
+bench-inview: $(STAMP)
+	$(PY) benchmarks/bench_inview.py
 
 ## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
 bench-accuracy: $(STAMP)

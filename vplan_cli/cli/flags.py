@@ -39,6 +39,8 @@ SETTING_FLAGS: dict[str, str] = {
     "stall_window": "--stall-window",
     "stall_ratio": "--stall-ratio",
     "format": "--format",
+    "image_size": "--keep-in-view",
+    "margin_px": "--margin",
 }
 """Stage parameter -> the flag that sets it."""
 

@@ -121,6 +121,20 @@ def plan(
     params: Annotated[Path, typer.Argument(help="Params file (JSON).")],
     points: Annotated[int, typer.Option("--points", help="Intermediate points N (steps 0..N+1).")],
     out: Annotated[Path, typer.Option("--out", help="Trajectory CSV to write.")],
+    keep_in_view: Annotated[
+        str | None,
+        typer.Option(
+            "--keep-in-view",
+            help="WxH (e.g. 1280x1024) or 'auto' (the image size recorded with the features): "
+            "if the default plan leaves this image or puts a feature behind the camera, search "
+            "centres, timings and via poses for the shortest rigid plan that stays inside; also "
+            "writes TRAJ.plan.json. Exit 1 if none exists.",
+        ),
+    ] = None,
+    margin: Annotated[
+        float,
+        typer.Option("--margin", help="With --keep-in-view: stay this many px inside the edge."),
+    ] = 0.0,
 ) -> None:
     """Plan an image trajectory (eq. 14, 17, 28, 29) into a CSV."""
     from vplan_cli.io.files import read_model
@@ -130,6 +144,11 @@ def plan(
 
     if points < 0:
         raise UsageError(f"must be >= 0, got {points}", "--points")
+    if keep_in_view is None and margin != 0.0:
+        raise UsageError("needs --keep-in-view", "--margin")
+    if keep_in_view is not None:
+        _plan_in_view(params, points, out, keep_in_view, margin)
+        return
     prm = read_model(params, Params)
     with about(params):
         traj = run(prm, points)
@@ -140,4 +159,53 @@ def plan(
         f"{prm.rotation_angle_deg:.2f} deg about the {prm.center} centre, image span "
         f"u [{span[:, 0].min():.1f}, {span[:, 0].max():.1f}] "
         f"v [{span[:, 1].min():.1f}, {span[:, 1].max():.1f}] px"
+    )
+
+
+def _plan_in_view(params: Path, points: int, out: Path, size: str, margin: float) -> None:
+    """``plan --keep-in-view``: the trajectory and its sidecar, committed together."""
+    from vplan_cli.io.files import read_model, write_model
+    from vplan_cli.io.inview import commit_together, parse_image_size, sidecar_path
+    from vplan_cli.io.params import Params
+    from vplan_cli.io.trajectory import write_trajectory
+    from vplan_cli.pipeline import plan_in_view
+
+    image_size = None
+    if size.strip().lower() != "auto":
+        try:
+            image_size = parse_image_size(size)
+        except ValueError as err:
+            raise UsageError(str(err), "--keep-in-view") from None
+    sidecar = sidecar_path(out)
+    if params.resolve() in (out.resolve(), sidecar.resolve()):
+        raise UsageError(f"would overwrite the input {params}", "--out")
+    prm = read_model(params, Params)
+    with about(params):
+        if image_size is None and prm.image_size is None:
+            msg = "auto: the params file records no image size (features not from images)"
+            raise UsageError(f"{msg}; give it as WxH", "--keep-in-view")
+        kept = plan_in_view(prm, points, image_size, margin, out.name)
+    traj, record = kept.trajectory, kept.record
+    commit_together(
+        [
+            (out, lambda tmp: write_trajectory(tmp, traj)),
+            (sidecar, lambda tmp: write_model(tmp, record)),
+        ]
+    )
+    chosen, d = record.chosen, record.default
+    if record.searched:
+        how = (
+            f"the default plan leaves the image (feature id {d.feature_id} at step {d.step}: "
+            + ("behind the camera" if d.behind_camera else f"margin {d.worst_margin_px:.1f} px")
+            + f"); chose {record.timing.name}"
+            + ("" if record.via is None else f" via {record.via.name}")
+            + f", path {chosen.path_length_px:.0f} px (default {d.path_length_px:.0f} px)"
+        )
+    else:
+        how = "the default plan stays in view"
+    img = record.image
+    typer.echo(
+        f"wrote {out} and {sidecar}: {len(traj.sigmas)} steps x {len(traj.ids)} features in "
+        f"{img.width}x{img.height} less {img.margin_px:g} px; {how}; worst margin "
+        f"{chosen.worst_margin_px:.2f} px (feature id {chosen.feature_id}, step {chosen.step})"
     )

@@ -16,7 +16,7 @@ from pydantic import Field, FiniteFloat, field_validator
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.common import Matrix3, Model
-from vplan_cli.io.features import REQUIRED_ROLES, Role, RoleImages
+from vplan_cli.io.features import REQUIRED_ROLES, ImageSize, Role, RoleImages
 from vplan_cli.io.files import atomic_path, read_model, write_model
 
 CAPTURE_NAME = "capture.json"
@@ -106,6 +106,20 @@ class Capture(Model):
     def roles(self) -> dict[str, CapturedImage]:
         """The images present, by role."""
         return self.images.roles()
+
+
+def sensor_size(capture: Capture) -> ImageSize | None:
+    """The full sensor size of the initial image: its CameraInfo's, else the image's (no ROI).
+
+    None when neither is known (a cropped image without CameraInfo).
+    """
+    entry = capture.images.initial
+    cam = entry.camera
+    if cam is not None and cam.width and cam.height:
+        return ImageSize(width=cam.width, height=cam.height)
+    if entry.roi.x_offset == 0 and entry.roi.y_offset == 0:
+        return ImageSize(width=entry.width, height=entry.height)
+    return None
 
 
 def capture_of(entries: Mapping[str, CapturedImage], source: CaptureSource) -> Capture:

@@ -78,10 +78,22 @@ class Images(RoleImages[ImageFeatures]):
     """The learning images by role. ``initial``, ``translated`` and ``desired`` are required."""
 
 
+class ImageSize(Model):
+    """The full sensor size the pixel coordinates refer to."""
+
+    width: Annotated[int, Field(gt=0)]
+    height: Annotated[int, Field(gt=0)]
+
+
 class Features(Model):
     """A features file."""
 
     images: Images
+    image_size: ImageSize | None = Field(
+        None,
+        description="full sensor size, px, when the features came from images (the default "
+        "of plan --keep-in-view)",
+    )
 
     def roles(self) -> dict[str, ImageFeatures]:
         """The images present, by role."""

@@ -9,6 +9,7 @@ from pydantic import Field, FiniteFloat, model_validator
 
 from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
 from vplan_cli.io.common import Matrix3, Model, Vec2, Vec3
+from vplan_cli.io.features import ImageSize
 
 if TYPE_CHECKING:
     from vplan_cli.core import refinement
@@ -104,6 +105,9 @@ class Params(Model):
     axes_min_eigenvalue: FiniteFloat | None = None
     refined: bool = Field(False, description="refined by maximum likelihood (--refine)")
     refinement: RefinementReport | None = Field(None, description="present when refined")
+    image_size: ImageSize | None = Field(
+        None, description="full sensor size, px, carried from the features file"
+    )
 
     @model_validator(mode="after")
     def _lengths(self) -> Params:

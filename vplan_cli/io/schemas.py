@@ -14,6 +14,7 @@ from pydantic import BaseModel
 
 from vplan_cli.io.capture import Capture
 from vplan_cli.io.features import Features
+from vplan_cli.io.inview import PlanRecord
 from vplan_cli.io.params import Params
 from vplan_cli.io.scene import Scene
 from vplan_cli.io.summary import Summary
@@ -29,6 +30,7 @@ def file_models() -> dict[str, type[BaseModel]]:
         "trajectory-row": TrajectoryRow,
         "capture": Capture,
         "summary": Summary,
+        "plan": PlanRecord,
     }
 
 

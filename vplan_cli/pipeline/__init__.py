@@ -8,6 +8,7 @@ printing (warnings go to a ``warn`` callback, by default a ``VplanWarning``)::
     extract(capture, images, refinement)      -> Extraction(features, dropped, missing)
     reconstruct(features, center, refine)     -> Params
     plan(params, points)                      -> Trajectory
+    plan_in_view(params, points, size, margin) -> KeptInView(trajectory, record)
     servo(trajectory, scene, settings, estimate) -> ServoResult(run, summary)
 
 Reading and writing the files is the I/O layer's (``vplan_cli.io``: ``read_model``,
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 from vplan_cli.pipeline.capturing import CapturedFrames, capture
 from vplan_cli.pipeline.extraction import Extraction, extract, load_images, tag_centres
-from vplan_cli.pipeline.planning import plan
+from vplan_cli.pipeline.planning import KeptInView, plan, plan_in_view
 from vplan_cli.pipeline.reconstruction import reconstruct
 from vplan_cli.pipeline.servoing import (
     EstimateErrors,
@@ -42,6 +43,7 @@ __all__ = [
     "CapturedFrames",
     "EstimateErrors",
     "Extraction",
+    "KeptInView",
     "RenderedLearning",
     "ServoResult",
     "ServoSetup",
@@ -52,6 +54,7 @@ __all__ = [
     "learning_poses_of",
     "load_images",
     "plan",
+    "plan_in_view",
     "reconstruct",
     "render_learning",
     "servo",

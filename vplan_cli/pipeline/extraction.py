@@ -15,7 +15,7 @@ import numpy as np
 
 from vplan_cli.core.detection import Refinement
 from vplan_cli.errors import InputError, Remedy, Warn, warner
-from vplan_cli.io.features import Features, ImageFeatures, Images
+from vplan_cli.io.features import Features, ImageFeatures, Images, ImageSize
 
 if TYPE_CHECKING:
     from vplan_cli.io.capture import Capture
@@ -76,6 +76,12 @@ def tag_centres(
     return centres
 
 
+def _sensor_size(capture: Capture) -> ImageSize | None:
+    from vplan_cli.io.capture import sensor_size
+
+    return sensor_size(capture)
+
+
 def extract(
     capture: Capture,
     images: Mapping[str, np.ndarray],
@@ -121,7 +127,7 @@ def extract(
         }
     )
     return Extraction(
-        features=Features(images=feature_images),
+        features=Features(images=feature_images, image_size=_sensor_size(capture)),
         dropped=tuple(dropped),
         missing={r: tuple(v) for r, v in missing.items()},
     )

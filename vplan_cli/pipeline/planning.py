@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
 import numpy as np
 
+from vplan_cli.errors import InputError
 from vplan_cli.io.params import Params
 from vplan_cli.io.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from vplan_cli.io.inview import PlanRecord
 
 
 def plan(params: Params, points: int) -> Trajectory:
@@ -30,3 +37,50 @@ def plan(params: Params, points: int) -> Trajectory:
     return Trajectory(
         sigmas=sigmas, ids=np.asarray(params.ids), uv=planned[..., :2], depths=planned[..., 2]
     )
+
+
+@dataclass(frozen=True)
+class KeptInView:
+    """``plan --keep-in-view``: the trajectory and its sidecar (``TRAJ.plan.json``)."""
+
+    trajectory: Trajectory
+    record: PlanRecord
+
+
+def plan_in_view(
+    params: Params,
+    points: int,
+    image_size: tuple[int, int] | None = None,
+    margin_px: float = 0.0,
+    trajectory_name: str = "trajectory.csv",
+) -> KeptInView:
+    """The default plan if every feature stays in the image, else the shortest rigid plan that
+    does (centre, timing and via pose searched: :func:`vplan_cli.core.visibility.plan_in_view`).
+
+    Args:
+        params: the projective motion parameters (``reconstruct``).
+        points: intermediate points N.
+        image_size: (width, height) in px; None: the size the params record (from the images).
+        margin_px: stay this far inside the image's edge.
+        trajectory_name: the trajectory file's name, recorded in the sidecar.
+
+    Raises:
+        InputError: no image size given or recorded; a bad size or margin.
+        StageError: no plan of the family stays in view (how close the best came).
+    """
+    from vplan_cli.core.planning import sigmas_for
+    from vplan_cli.core.visibility import ImageRectangle
+    from vplan_cli.io.inview import PlanRecord, plan_params_in_view
+
+    if image_size is None:
+        if params.image_size is None:
+            msg = "the params record no image size (features not from images): give it"
+            raise InputError(msg, setting="image_size")
+        image_size = (params.image_size.width, params.image_size.height)
+    rect = ImageRectangle(image_size[0], image_size[1], margin_px)
+    sigmas = sigmas_for(points)
+    result = plan_params_in_view(params, sigmas, rect)
+    ids = np.asarray(params.ids)
+    planned = result.planned
+    traj = Trajectory(sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2])
+    return KeptInView(traj, PlanRecord.of(result, rect, ids, trajectory_name))

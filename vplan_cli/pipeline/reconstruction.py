@@ -30,10 +30,14 @@ def reconstruct(
     images = {role: img.as_dict() for role, img in features.roles().items()}
     rec = linear(images, center)
     if not refine:
-        return Params.of(rec)
+        return Params.of(rec).model_copy(update={"image_size": features.image_size})
     from vplan_cli.core.refinement import refine_reconstruction, usable_images
 
     rec, report = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
     return Params.of(rec).model_copy(
-        update={"refined": True, "refinement": RefinementReport.of(report)}
+        update={
+            "refined": True,
+            "refinement": RefinementReport.of(report),
+            "image_size": features.image_size,
+        }
     )

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vplan_cli.errors import InputError, Warn, warner, within
-from vplan_cli.io.features import Features, ImageFeatures, Images
+from vplan_cli.io.features import Features, ImageFeatures, Images, ImageSize
 
 if TYPE_CHECKING:
     from vplan_cli.io.capture import Capture
@@ -167,7 +167,10 @@ def simulate(
         rendered = render_learning(scene, poses, seed, warn=warn)
     ids = scene.feature_ids()
     images = Images(**{role: ImageFeatures.from_arrays(ids, pts) for role, pts in uv.items()})
-    return Simulation(features=Features(images=images), rendered=rendered)
+    size = None
+    if scene.camera.width is not None and scene.camera.height is not None:
+        size = ImageSize(width=scene.camera.width, height=scene.camera.height)
+    return Simulation(features=Features(images=images, image_size=size), rendered=rendered)
 
 
 def render_learning(
