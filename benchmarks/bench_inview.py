@@ -18,7 +18,11 @@ that leave the image (goal 0), the largest rigidity residual of returned plans (
 fit with the true K and model on a sample), and the time per search (wall clock, and
 the process's CPU time, which a loaded machine inflates less).
 
-Run: .venv/bin/python benchmarks/bench_inview.py [--scenes 60] [--points 60] [--noise 0]
+Under noise (``--noise PX [--refine]``) the brute force still uses the true geometry, so
+"where the brute force does" compares against plans the noisy reconstruction cannot know
+exactly; the rigidity residual is then at the noise level of the reconstruction.
+
+Run: .venv/bin/python benchmarks/bench_inview.py [--scenes 60] [--points 60] [--noise 0] [--refine]
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ from tests.inview_scenes import (
 from tests.scenes import fit_pose
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.refinement import refine_reconstruction, usable_images
 from vplan_cli.core.visibility import ImageRectangle, plan_in_view, visibility_of
 from vplan_cli.errors import StageError, VplanError
 
@@ -72,10 +77,15 @@ def _rotations(rec: object) -> dict[str, np.ndarray]:
     return {k: T_inv @ v.G @ T for k, v in rec.rotations.items()}  # type: ignore[attr-defined]
 
 
-def run_one(view: InViewScene, sigmas: np.ndarray, tally: Tally, check_rigid: bool) -> None:
+def run_one(
+    view: InViewScene, sigmas: np.ndarray, tally: Tally, check_rigid: bool, refine: bool
+) -> None:
     """Reconstruct, plan, and if the default leaves: brute force and search."""
     try:
-        rec = reconstruct(view.scene.image_dicts(), "centroid")
+        maps = view.scene.image_dicts()
+        rec = reconstruct(maps, "centroid")
+        if refine:
+            rec, _ = refine_reconstruction(rec.ids, usable_images(maps, rec.ids), rec)
         default = plan_reconstruction(rec, sigmas)
     except VplanError:
         return
@@ -158,6 +168,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=60)
     parser.add_argument("--noise", type=float, default=0.0, help="pixel noise sigma (px)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--refine", action="store_true", help="refine the reconstruction (ML)")
     parser.add_argument("--rigid-every", type=int, default=5, help="pose-fit every k-th plan")
     args = parser.parse_args()
     sigmas = sigmas_for(args.points)
@@ -169,12 +180,13 @@ def main() -> None:
         if view is None:
             continue
         if camera.leaves < args.scenes:
-            run_one(view, sigmas, camera, camera.found % args.rigid_every == 0)
+            run_one(view, sigmas, camera, camera.found % args.rigid_every == 0, args.refine)
         if cropped.leaves < args.scenes:
             crop = tight_view(view.scene, float(rng.uniform(2, 30)))
-            run_one(crop, sigmas, cropped, cropped.found % args.rigid_every == 0)
+            run_one(crop, sigmas, cropped, cropped.found % args.rigid_every == 0, args.refine)
     print(
-        f"bench_inview: {args.points} points, noise {args.noise:g} px, seed {args.seed} "
+        f"bench_inview: {args.points} points, noise {args.noise:g} px"
+        f"{', refined' if args.refine else ''}, seed {args.seed} "
         f"({time.perf_counter() - started:.0f} s; timings on a shared machine: compare ratios)"
     )
     report("camera (1280x1024)", camera)

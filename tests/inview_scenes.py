@@ -93,6 +93,9 @@ def random_inview_scene(rng: np.random.Generator, noise_px: float = 0.0) -> InVi
             if not _inside(w[:, :2] / w[:, 2:], w[:, 2], WIDTH, HEIGHT):
                 return None
     images = simulate_images(K, np.eye(4), poses, model, noise_px, rng)
+    for role in ("initial", "desired"):  # the observed (noisy) ends must be inside too
+        if not _inside(images[role], np.ones(n), WIDTH, HEIGHT):
+            return None
     return InViewScene(
         TrueScene(K=K, cT0=cT0, cT1=cT1, model=model, motions=motions, images=images)
     )
