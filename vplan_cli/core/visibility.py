@@ -496,19 +496,24 @@ def plan_in_view(
     names = np.arange(len(initial_points)) if ids is None else np.asarray(ids)
     c_default = np.asarray(g0, dtype=float)
 
-    default = plan_image_trajectory(
-        G01,
-        g0,
-        g01,
-        initial_points,
-        initial_depths,
-        sigmas,
-        normalisation,
-        desired_points,
-    )  # exactly what ``vplan plan`` writes without --keep-in-view
+    if _angle(prob.G) > MAX_ANGLE_RAD:
+        msg = "the desired rotation is 180 deg: its geodesic is not unique; add a waypoint pose"
+        raise DegenerateGeometryError(msg)
+    A, B = _affine_plan(prob, SYNCHRONOUS, None)
+    default = _planned(prob, A, B, c_default)
     default_vis = visibility_of(default, rect)
     default_len = path_length_px(default)
     if _inside(default_vis, rect):
+        default = plan_image_trajectory(
+            G01,
+            g0,
+            g01,
+            initial_points,
+            initial_depths,
+            sigmas,
+            normalisation,
+            desired_points,
+        )  # exactly what the plan without the search writes
         return KeptInViewPlan(
             planned=default,
             choice=PlanChoice(c_default, SYNCHRONOUS),
@@ -585,10 +590,15 @@ def plan_in_view(
         else:
             c = closest[1]
             label = f"{c.timing.name}" + ("" if c.via is None else f" via {c.via.name}")
+        where = (
+            f"feature id {names[vis.feature]} behind the camera"
+            if vis.behind_camera
+            else f"feature id {names[vis.feature]} {rect.margin_px - vis.worst_margin_px:.3g} px "
+            "outside"
+        )
         msg = (
             f"no rigid plan keeps every feature in the {rect.width}x{rect.height} image less "
-            f"{rect.margin_px:g} px: the closest ({label}) has feature id {names[vis.feature]} "
-            f"{rect.margin_px - vis.worst_margin_px:.3g} px outside at step {vis.step} "
+            f"{rect.margin_px:g} px: the closest ({label}) has {where} at step {vis.step} "
             f"(searched {candidates} timings/via poses over every centre)"
         )
         raise StageError(msg)
