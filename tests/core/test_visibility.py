@@ -304,3 +304,21 @@ def test_brute_force_sanity() -> None:
     """The brute force accepts the true plan of a scene that is comfortably in view."""
     view = InViewScene(fixed_scene())
     assert brute_force_in_view(view, sigmas_for(5))
+
+
+def test_via_poses_are_searched_when_no_direct_geodesic_fits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With the direct timings taken away, the search turns through a via orientation built
+    from the learning rotations; the plan is still in view, rigid and exact at the ends."""
+    import vplan_cli.core.visibility as visibility
+
+    monkeypatch.setattr(visibility, "TIMINGS", ())
+    view = tight_view(fixed_scene(desired_rotvec=(0.0, 0.0, 2.5)), 3.0)
+    rec = reconstruct(view.scene.image_dicts(), "origin")
+    rect = ImageRectangle(view.width, view.height)
+    assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
+    result = _plan(rec, rect)
+    assert result.choice.via is not None
+    _assert_in_view(result.planned, rect)
+    _assert_rigid_and_exact(view.scene, result.planned)
