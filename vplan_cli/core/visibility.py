@@ -49,7 +49,7 @@ SLACK = 1e-3
 that rounding cannot put it on the wrong side of the edge."""
 
 MAX_CUTS = 12
-"""Rounds of the cutting-plane programme before giving up on a family."""
+"""Rounds of the cutting-plane programme before the whole programme is solved instead."""
 
 REPORT_BOX = 10.0
 """The box (normalised space) in which the closest miss is looked for when nothing fits."""
@@ -423,7 +423,10 @@ def _closest_feasible_centre(
             return np.asarray(T_inv @ x[:3])
         worst = np.argsort(value)[: max(64, int(violated.sum()) // 4)]
         rows[worst[value[worst] < -1e-9]] = True
-    return None
+    # the cuts did not settle: the whole programme
+    A_ub = np.vstack([np.hstack([-Ln, np.zeros((len(Ln), 3))]), abs_rows])
+    x = _linprog(objective, A_ub, np.r_[kn - nn, abs_rhs], bounds)
+    return None if x is None else np.asarray(T_inv @ x[:3])
 
 
 def _largest_slack_centre(
