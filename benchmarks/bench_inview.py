@@ -18,7 +18,8 @@ that leave the image (goal 0), the largest rigidity residual of returned plans (
 fit with the true K and model on a sample), and the time per search (wall clock, and
 the process's CPU time, which a loaded machine inflates less).
 
-Under noise (``--noise PX [--refine]``) the brute force still uses the true geometry, so
+Under noise (``--noise PX [--refine]``; refined only where the linear plan leaves, and
+counted where the refined plan still leaves) the brute force still uses the true geometry, so
 "where the brute force does" compares against plans the noisy reconstruction cannot know
 exactly; the rigidity residual is then at the noise level of the reconstruction.
 
@@ -84,8 +85,6 @@ def run_one(
     try:
         maps = view.scene.image_dicts()
         rec = reconstruct(maps, "centroid")
-        if refine:
-            rec, _ = refine_reconstruction(rec.ids, usable_images(maps, rec.ids), rec)
         default = plan_reconstruction(rec, sigmas)
     except VplanError:
         return
@@ -94,6 +93,15 @@ def run_one(
     vis = visibility_of(default, rect)
     if not vis.behind_camera and vis.worst_margin_px >= 0:
         return
+    if refine:  # only where the linear plan leaves: the refinement is the slow part
+        try:
+            rec, _ = refine_reconstruction(rec.ids, usable_images(maps, rec.ids), rec)
+            default = plan_reconstruction(rec, sigmas)
+        except VplanError:
+            return
+        vis = visibility_of(default, rect)
+        if not vis.behind_camera and vis.worst_margin_px >= 0:
+            return
     tally.leaves += 1
     brute = brute_force_in_view(view, sigmas)
     tally.brute += brute
