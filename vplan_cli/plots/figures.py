@@ -176,6 +176,14 @@ def joint_trajectory_figure(
     """
     fig = _figure()
     ax = fig.add_subplot()
+    _draw_joints(ax, iterations, joints, names, limits)
+    ax.set_title(title)
+    return fig
+
+
+def _draw_joints(
+    ax: Any, iterations: np.ndarray, joints: np.ndarray, names: Sequence[str], limits: np.ndarray
+) -> None:
     colours = _colours(len(names))
     for j, name in enumerate(names):
         ax.plot(
@@ -202,7 +210,65 @@ def joint_trajectory_figure(
     _joint_axis(ax, joints, lims)
     ax.grid(True, lw=0.3)
     _outside_legend(ax)
-    ax.set_title(title)
+
+
+def servo_results_figure(
+    iterations: np.ndarray,
+    feature_errors: np.ndarray,
+    ids: Sequence[int],
+    joint_iterations: np.ndarray,
+    joints: np.ndarray,
+    names: Sequence[str],
+    limits: np.ndarray,
+    title: str,
+) -> Figure:
+    """Figs. 3–8 as the paper lays them out: (a) the error ``f - f_d`` per image coordinate
+    to the constant desired features, (b) the joint trajectories, both against the iteration.
+
+    Args:
+        iterations: (M,) iteration numbers of ``feature_errors``.
+        feature_errors: (M, 2N) ``f - f_d`` (u0, v0, u1, v1, ...), pixels.
+        ids: the N feature ids.
+        joint_iterations: (K,) iteration numbers of ``joints``.
+        joints: (K, J) joint positions, rad.
+        names: the J joint names.
+        limits: (J, 2) lower and upper joint limits, rad.
+        title: the figure title (the paper's caption).
+    """
+    fig = _figure((8.4, 7.6))
+    top, bottom = fig.subplots(2, 1)
+    colours = _colours(len(ids))
+    err = np.asarray(feature_errors, dtype=float).reshape(len(iterations), -1, 2)
+    for i, fid in enumerate(ids):
+        for c, (axis, style) in enumerate((("u", "-"), ("v", "--"))):
+            top.plot(
+                iterations,
+                err[:, i, c],
+                style,
+                lw=1.0,
+                color=colours[i],
+                label=f"id {fid}" if c == 0 else None,
+                gid=f"error-{axis}-{fid}",
+            )
+    top.plot([], [], "-", color="grey", label="u (solid)")
+    top.plot([], [], "--", color="grey", label="v (dashed)")
+    top.axhline(0.0, color="k", lw=0.5)
+    top.set_xlabel("iteration")
+    top.set_ylabel("f - f_d (px)")
+    top.grid(True, lw=0.3)
+    _outside_legend(top)
+    final = float(np.linalg.norm(err[-1])) if len(err) else math.nan
+    top.set_title(
+        "(a) Image feature error between the current and the constant desired image features"
+        f"\n(final ||f - f_d|| = {final:.3g} px)",
+        fontsize="medium",
+    )
+    _draw_joints(bottom, joint_iterations, joints, names, limits)
+    q = np.asarray(joints, dtype=float)
+    lo = float(np.nanmin(q)) if q.size else math.nan
+    hi = float(np.nanmax(q)) if q.size else math.nan
+    bottom.set_title(f"(b) Joint trajectories (range [{lo:.3g}, {hi:.3g}] rad)", fontsize="medium")
+    fig.suptitle(title)
     return fig
 
 
@@ -271,7 +337,10 @@ def followed_image_trajectory_figure(
 
 
 def reference_error_figure(
-    period_errors: np.ndarray, title: str, steps: np.ndarray | None = None
+    period_errors: np.ndarray,
+    title: str,
+    steps: np.ndarray | None = None,
+    bounds: Sequence[tuple[str, float]] = (),
 ) -> Figure:
     """Fig. 10: the error to each reference at the end of its regulation period.
 
@@ -280,11 +349,16 @@ def reference_error_figure(
         title: the figure title.
         steps: (P,) the trajectory step of each period's reference, when known; the
             periods are numbered 1..P otherwise.
+        bounds: ``(label, px)`` levels drawn as horizontal dashed lines.
     """
     fig = _figure()
     ax = fig.add_subplot()
     x = np.arange(1, len(period_errors) + 1) if steps is None else np.asarray(steps)
     ax.plot(x, period_errors, "o-", ms=3, lw=0.8, color="C0", gid="period-error")
+    for b, (label, level) in enumerate(bounds):
+        ax.axhline(level, ls="--", lw=1, color=f"C{b + 1}", label=label, gid=f"bound-{b}")
+    if bounds:
+        _outside_legend(ax)
     _log_axis(ax, [np.asarray(period_errors)])
     ax.set_xlabel("regulation period" if steps is None else "reference: trajectory step")
     ax.set_ylabel("error at the end of the period (px)")

@@ -162,3 +162,32 @@ def joint_ranges(joints: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Smallest and largest value of each joint over a run (NaNs ignored)."""
     q = np.asarray(joints, dtype=float)
     return np.nanmin(q, axis=0), np.nanmax(q, axis=0)
+
+
+def path_deviation(followed: np.ndarray, planned: np.ndarray, chunk: int = 1024) -> np.ndarray:
+    """Distance of each followed feature to its planned polyline (Fig. 9 against Fig. 2).
+
+    Args:
+        followed: (M, N, 2) current features per iteration, pixels.
+        planned: (S, N, 2) planned trajectory, pixels; consecutive steps are joined by
+            straight segments.
+        chunk: iterations handled at once (bounds the memory to chunk x S x N).
+
+    Returns:
+        (M, N) the distance of every followed point to the nearest point of its feature's
+        planned polyline, pixels.
+    """
+    f = np.asarray(followed, dtype=float)
+    p = np.asarray(planned, dtype=float)
+    if len(p) == 1:
+        return np.asarray(np.linalg.norm(f - p[0][None], axis=2))
+    start, seg = p[:-1], p[1:] - p[:-1]  # (S-1, N, 2)
+    length2 = np.sum(seg * seg, axis=-1)  # (S-1, N)
+    safe = np.where(length2 > 0, length2, 1.0)
+    out = np.empty(f.shape[:2])
+    for k in range(0, len(f), chunk):
+        rel = f[k : k + chunk, None] - start[None]  # (m, S-1, N, 2)
+        t = np.clip(np.sum(rel * seg[None], axis=-1) / safe[None], 0.0, 1.0)
+        dist = np.linalg.norm(rel - t[..., None] * seg[None], axis=-1)
+        out[k : k + chunk] = dist.min(axis=1)
+    return out
