@@ -34,24 +34,42 @@ demo: $(STAMP)
 	print('  within the scene limits:', s['joints_within_limits'], '| within (-pi, pi):', s['joints_within_pi'], f\"| {s['time_per_iteration_us']:.0f} us/iteration\")" $(OUT)/paper/summary.json
 
 ## The paper's figure set (section 4, Figs. 2-12) on the paper scene: plan and servo for
-## every point count (exit 3 = did not converge is a result, not a failure), then figures.
+## every point count (exit 3 = did not converge is a result, not a failure); the direct run
+## again with the plain pseudo-inverse; the largest count planned about the paper's kappa = 0
+## centre; then every figure (fig2..fig12 by the paper's numbers, the rest by content) and
+## REPRODUCTION.md, whose numbers come from these runs (template docs/REPRODUCTION.md.in).
 FIGURE_POINTS ?= 0 30 40 50 60 80
 FIGURES ?= $(OUT)/figures
 SERVO_OPTS ?=
+REPRODUCTION ?= REPRODUCTION.md
 RUNS := $(OUT)/paper-runs
+FIG_SCENE := data/scenes/paper.json
+KAPPA0_POINTS := $(lastword $(FIGURE_POINTS))
+FIG_SERVO = $(VPLAN) servo $(1) --scene $(FIG_SCENE) $(SERVO_OPTS) $(2) \
+	  --out $(RUNS)/run_$(3).mcap --summary $(RUNS)/summary_$(3).json || [ $$? -eq 3 ]
+FIG_RUNS = $(FIGURE_POINTS) 0_pinv kappa0
+FIG_TRAJ = $(foreach n,$(FIGURE_POINTS),$(n)) 0 kappa0
+FIG_LABELS = $(foreach n,$(FIGURE_POINTS),--label "$(n) points") \
+	--label "0 points, plain pinv" --label "$(KAPPA0_POINTS) points, κ = 0 centre"
 
 figures: $(STAMP)
-	$(VPLAN) simulate data/scenes/paper.json --out $(RUNS)
+	$(VPLAN) simulate $(FIG_SCENE) --out $(RUNS)
 	$(VPLAN) reconstruct $(RUNS)/features.json --out $(RUNS)/params.json
+	$(VPLAN) reconstruct $(RUNS)/features.json --center paper --out $(RUNS)/params_kappa0.json
 	for n in $(FIGURE_POINTS); do \
 	  $(VPLAN) plan $(RUNS)/params.json --points $$n --out $(RUNS)/trajectory_$$n.csv || exit 1; \
-	  $(VPLAN) servo $(RUNS)/trajectory_$$n.csv --scene data/scenes/paper.json $(SERVO_OPTS) \
-	    --out $(RUNS)/run_$$n.mcap --summary $(RUNS)/summary_$$n.json || [ $$? -eq 3 ] || exit 1; \
+	  $(call FIG_SERVO,$(RUNS)/trajectory_$$n.csv,,$$n) || exit 1; \
 	done
-	$(VPLAN) figures $(foreach n,$(FIGURE_POINTS),$(RUNS)/run_$(n).mcap) \
-	  $(foreach n,$(FIGURE_POINTS),-t $(RUNS)/trajectory_$(n).csv) \
-	  $(foreach n,$(FIGURE_POINTS),--label "$(n) points") \
-	  --scene data/scenes/paper.json --out $(FIGURES)
+	$(VPLAN) plan $(RUNS)/params.json --points 0 --out $(RUNS)/trajectory_0.csv
+	$(call FIG_SERVO,$(RUNS)/trajectory_0.csv,--inverse pinv,0_pinv)
+	$(VPLAN) plan $(RUNS)/params_kappa0.json --points $(KAPPA0_POINTS) --out $(RUNS)/trajectory_kappa0.csv
+	$(call FIG_SERVO,$(RUNS)/trajectory_kappa0.csv,,kappa0)
+	$(VPLAN) figures $(foreach r,$(FIG_RUNS),$(RUNS)/run_$(r).mcap) \
+	  $(foreach t,$(FIG_TRAJ),-t $(RUNS)/trajectory_$(t).csv) $(FIG_LABELS) \
+	  --scene $(FIG_SCENE) --paper-figures --out $(FIGURES)
+	$(PY) -m vplan_cli.reproduction --runs $(RUNS) --scene $(FIG_SCENE) \
+	  --points "$(FIGURE_POINTS)" --figures $(FIGURES) --template docs/REPRODUCTION.md.in \
+	  --out $(REPRODUCTION)
 
 ## The workcell scene through rendered 1280x1024 images and a recorded bag, end to end (to the servo).
 ## BAG=cell.bag (ROS1) by default; BAG=cell_mcap or BAG=cell_db BAG_STORAGE=sqlite3 for ROS2.
