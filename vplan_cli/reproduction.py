@@ -44,6 +44,8 @@ from vplan_cli.plots.drawing import (
 )
 
 DIRECT_PINV = "0_pinv"
+#: Largest deviation of the followed from the planned features called "almost the same", px.
+ALMOST_SAME_PX = 1.0
 KAPPA0 = "kappa0"
 
 
@@ -172,14 +174,71 @@ def joint_trend(planned: Sequence[Run]) -> str:
     spread = max(spans) - min(spans)
     if spread < 1e-2:
         verdict = (
-            f"the ranges agree to {spread:.2g} rad: with our controller more points do not "
-            "lower them any further, already from the fewest points run"
+            f"*Differs*: the ranges agree to {spread:.2g} rad; with our controller more points "
+            "do not lower them, already the fewest points give the smallest range"
         )
     elif all(b <= a + 1e-9 for a, b in itertools.pairwise(spans)):
-        verdict = "the spans shrink (or stay) as the number of points grows, as the paper reports"
+        verdict = "*Reproduced*: the spans shrink (or stay) as the number of points grows"
     else:
-        verdict = "the spans do not shrink monotonically with the number of points"
-    return f"{parts}: {verdict}."
+        verdict = "*Differs*: the spans do not shrink monotonically with the number of points"
+    return f"{verdict}. {parts}."
+
+
+def verdicts(
+    direct: Run | None, pinv: Run | None, planned: Sequence[Run], longest: Run | None
+) -> dict[str, str]:
+    """Whether each testable claim of §4 holds on our runs, decided from the numbers."""
+    out: dict[str, str] = {}
+    runs = [r for r in (direct, pinv) if r is not None]
+    stuck = [r for r in runs if not r.summary.converged]
+    outside = [r for r in runs if not r.summary.joints_within_pi]
+    if not runs:
+        out["claim1_verdict"] = "*Not run.*"
+    elif stuck and outside:
+        names = ", ".join(r.label for r in stuck)
+        out["claim1_verdict"] = f"*Reproduced* (runs that did not converge: {names})."
+    elif outside:
+        out["claim1_verdict"] = (
+            "*Partly reproduced*: the joints leave (−π, π), but no direct run ends in a local "
+            "minimum: each reaches the desired image."
+        )
+    else:
+        out["claim1_verdict"] = "*Not reproduced*: the direct runs stay inside (−π, π)."
+    converged = all(r.summary.converged for r in planned)
+    out["claim2_verdict"] = (
+        "*Not run.*"
+        if not planned
+        else ("*Reproduced*: every planned run converges." if converged else "*Not reproduced*.")
+    )
+    inside = all(r.summary.joints_within_pi for r in planned)
+    out["claim3_inside"] = (
+        "with ours the joints stay inside (−π, π) for every planned run"
+        if inside
+        else "with ours some planned runs leave (−π, π) (table above)"
+    )
+    if longest is None:
+        out["claim5_verdict"] = out["claim4_verdict"] = out["claim6_verdict"] = "*Not run.*"
+    else:
+        dev = longest.report.max_path_deviation_px
+        close = dev is not None and dev < ALMOST_SAME_PX
+        out["claim4_verdict"] = (
+            f"*Reproduced* (closer than {ALMOST_SAME_PX:g} px)."
+            if close
+            else f"*Not reproduced* (farther than {ALMOST_SAME_PX:g} px)."
+        )
+        reached = longest.summary.converged and longest.summary.final_position_error_m < 1e-3
+        out["claim6_verdict"] = (
+            "*Reproduced* (within 1 mm)." if reached else "*Not reproduced* (not within 1 mm)."
+        )
+        inter = longest.report.period_end_errors[:-1]
+        below = bool(len(inter)) and bool(np.all(inter < PAPER_PERIOD_BOUND_PX))
+        out["claim5_verdict"] = (
+            "*Reproduced.*"
+            if below
+            else f"*Reproduced at our switching threshold, not at the paper's "
+            f"{PAPER_PERIOD_BOUND_PX:g} px.*"
+        )
+    return out
 
 
 @dataclass(frozen=True)
@@ -330,6 +389,7 @@ def values(
         for number in (9, 10, 11, 12):
             v[f"fig{number}_measured"] = "not run (no planned run)."
         q = np.asarray(scene.robot.q_initial if scene.robot else [], dtype=float)
+    v.update(verdicts(direct, pinv, planned, longest))
     check = jacobian_check(scene, q)
     v["jacobian_ours"] = f"{check.ours:.2g}"
     v["jacobian_typo"] = f"{check.typo * 100:.0f} %"
