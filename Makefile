@@ -42,6 +42,7 @@ FIGURE_POINTS ?= 0 30 40 50 60 80
 FIGURES ?= $(OUT)/figures
 SERVO_OPTS ?=
 REPRODUCTION ?= REPRODUCTION.md
+FIGURE_DPI ?= 150
 RUNS := $(OUT)/paper-runs
 FIG_SCENE := data/scenes/paper.json
 KAPPA0_POINTS := $(lastword $(FIGURE_POINTS))
@@ -66,7 +67,7 @@ figures: $(STAMP)
 	$(call FIG_SERVO,$(RUNS)/trajectory_kappa0.csv,,kappa0)
 	$(VPLAN) figures $(foreach r,$(FIG_RUNS),$(RUNS)/run_$(r).mcap) \
 	  $(foreach t,$(FIG_TRAJ),-t $(RUNS)/trajectory_$(t).csv) $(FIG_LABELS) \
-	  --scene $(FIG_SCENE) --paper-figures --out $(FIGURES)
+	  --scene $(FIG_SCENE) --paper-figures --dpi $(FIGURE_DPI) --out $(FIGURES)
 	$(PY) -m vplan_cli.reproduction --runs $(RUNS) --scene $(FIG_SCENE) \
 	  --points "$(FIGURE_POINTS)" --figures $(FIGURES) --template docs/REPRODUCTION.md.in \
 	  --out $(REPRODUCTION)
