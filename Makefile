@@ -35,8 +35,9 @@ demo: $(STAMP)
 
 ## The paper's figure set (section 4, Figs. 2-12) on the paper scene: plan and servo for
 ## every point count (exit 3 = did not converge is a result, not a failure); the direct run
-## again with the plain pseudo-inverse; the largest count planned about the paper's kappa = 0
-## centre; then every figure (fig2..fig12 by the paper's numbers, the rest by content) and
+## again with the plain pseudo-inverse; the last count again with the paper's 0.1 px at the
+## end of every period (--threshold 0.1) and planned about the paper's kappa = 0 centre;
+## then every figure (fig2..fig12 by the paper's numbers, the rest by content) and
 ## REPRODUCTION.md, whose numbers come from these runs (template docs/REPRODUCTION.md.in).
 FIGURE_POINTS ?= 0 30 40 50 60 80
 FIGURES ?= $(OUT)/figures
@@ -45,13 +46,14 @@ REPRODUCTION ?= REPRODUCTION.md
 FIGURE_DPI ?= 150
 RUNS := $(OUT)/paper-runs
 FIG_SCENE := data/scenes/paper.json
-KAPPA0_POINTS := $(lastword $(FIGURE_POINTS))
+LAST_POINTS := $(lastword $(FIGURE_POINTS))
 FIG_SERVO = $(VPLAN) servo $(1) --scene $(FIG_SCENE) $(SERVO_OPTS) $(2) \
 	  --out $(RUNS)/run_$(3).mcap --summary $(RUNS)/summary_$(3).json || [ $$? -eq 3 ]
-FIG_RUNS = $(FIGURE_POINTS) 0_pinv kappa0
-FIG_TRAJ = $(foreach n,$(FIGURE_POINTS),$(n)) 0 kappa0
+FIG_RUNS = $(FIGURE_POINTS) 0_pinv threshold01 kappa0
+FIG_TRAJ = $(FIGURE_POINTS) 0 $(LAST_POINTS) kappa0
 FIG_LABELS = $(foreach n,$(FIGURE_POINTS),--label "$(n) points") \
-	--label "0 points, plain pinv" --label "$(KAPPA0_POINTS) points, κ = 0 centre"
+	--label "0 points, plain pinv" --label "$(LAST_POINTS) points, threshold 0.1 px" \
+	--label "$(LAST_POINTS) points, κ = 0 centre"
 
 figures: $(STAMP)
 	$(VPLAN) simulate $(FIG_SCENE) --out $(RUNS)
@@ -63,7 +65,8 @@ figures: $(STAMP)
 	done
 	$(VPLAN) plan $(RUNS)/params.json --points 0 --out $(RUNS)/trajectory_0.csv
 	$(call FIG_SERVO,$(RUNS)/trajectory_0.csv,--inverse pinv,0_pinv)
-	$(VPLAN) plan $(RUNS)/params_kappa0.json --points $(KAPPA0_POINTS) --out $(RUNS)/trajectory_kappa0.csv
+	$(call FIG_SERVO,$(RUNS)/trajectory_$(LAST_POINTS).csv,--threshold 0.1,threshold01)
+	$(VPLAN) plan $(RUNS)/params_kappa0.json --points $(LAST_POINTS) --out $(RUNS)/trajectory_kappa0.csv
 	$(call FIG_SERVO,$(RUNS)/trajectory_kappa0.csv,,kappa0)
 	$(VPLAN) figures $(foreach r,$(FIG_RUNS),$(RUNS)/run_$(r).mcap) \
 	  $(foreach t,$(FIG_TRAJ),-t $(RUNS)/trajectory_$(t).csv) $(FIG_LABELS) \

@@ -47,6 +47,7 @@ DIRECT_PINV = "0_pinv"
 #: Largest deviation of the followed from the planned features called "almost the same", px.
 ALMOST_SAME_PX = 1.0
 KAPPA0 = "kappa0"
+THRESHOLD = "threshold01"
 
 
 @dataclass(frozen=True)
@@ -59,13 +60,16 @@ class Run:
     report: RunReport
 
 
-def load_run(runs: Path, key: str, label: str, scene: Scene) -> Run | None:
-    """The run ``key`` of the directory ``runs``, or None when it was not run."""
+def load_run(
+    runs: Path, key: str, label: str, scene: Scene, trajectory: str | None = None
+) -> Run | None:
+    """The run ``key`` of the directory ``runs`` (its trajectory ``trajectory_<trajectory or
+    key>.csv``), or None when it was not run."""
     from vplan_cli.io.runlog_reader import read_run_log
     from vplan_cli.io.trajectory import read_trajectory
 
     bag, summary = runs / f"run_{key}.mcap", runs / f"summary_{key}.json"
-    traj = runs / ("trajectory_0.csv" if key == DIRECT_PINV else f"trajectory_{key}.csv")
+    traj = runs / f"trajectory_{trajectory or key}.csv"
     if not (bag.exists() and summary.exists() and traj.exists()):
         return None
     figure_run = FigureRun(f"run_{key}", label, read_run_log(bag), read_trajectory(traj))
@@ -106,13 +110,27 @@ def _outcome(run: Run | None, what: str) -> str:
     )
 
 
+def _threshold_sentence(run: Run | None) -> str:
+    """Fig. 10 again with the paper's 0.1 px as the switching threshold."""
+    if run is None:
+        return f"The run with `--threshold {PAPER_PERIOD_BOUND_PX:g}` was not run."
+    inter = run.report.period_end_errors[:-1]
+    return (
+        f"With `--threshold {PAPER_PERIOD_BOUND_PX:g}` ({run.label}): {_stop(run)} after "
+        f"{run.summary.iterations} iterations; {int(np.sum(inter < PAPER_PERIOD_BOUND_PX))} of "
+        f"{len(inter)} intermediate periods end below {PAPER_PERIOD_BOUND_PX:g} px (largest "
+        f"{_g(_largest_period_error(run))} px); joints in {_range(run.report)} rad "
+        f"(`fig10_run_threshold01.png`)."
+    )
+
+
 def runs_table(runs: Sequence[Run]) -> str:
     """The table of every run: controller, outcome, errors, joint range, periods."""
     head = (
         "| run | inverse | centre | outcome | iterations | final ‖f − f_d‖ (px) | position "
         "(mm) | rotation (mrad) | joints (rad) | in (−π, π) | periods | largest end error, "
-        "intermediate / last (px) | largest deviation from the plan (px) |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "intermediate / last (px) | largest deviation from the plan (px) | threshold (px) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     rows = [head]
     for run in runs:
@@ -123,7 +141,8 @@ def runs_table(runs: Sequence[Run]) -> str:
             f"{_g(s.final_position_error_m * 1e3)} | {_g(s.final_rotation_error_rad * 1e3)} | "
             f"{_range(r)} | {'yes' if s.joints_within_pi else 'no'} | "
             f"{len(r.period_end_errors)} | {_g(_largest_period_error(run))} / "
-            f"{_g(_largest_period_error(run, last=True))} | {_g(r.max_path_deviation_px)} |"
+            f"{_g(_largest_period_error(run, last=True))} | {_g(r.max_path_deviation_px)} | "
+            f"{s.controller.threshold_px:g} |"
         )
     return "\n".join(rows)
 
@@ -326,12 +345,15 @@ def values(
     main = [run for run in loaded if run is not None]
     by_points = {r.report.points: r for r in main}
     direct = by_points.get(0)
-    pinv = load_run(runs_dir, DIRECT_PINV, "0 points, plain pinv", scene)
+    pinv = load_run(runs_dir, DIRECT_PINV, "0 points, plain pinv", scene, "0")
     planned = [r for r in main if (r.report.points or 0) > 0]
     longest = max(planned, key=lambda r: r.report.points or 0) if planned else None
     k0_label = f"{longest.report.points if longest else '?'} points, κ = 0 centre"
     kappa0 = load_run(runs_dir, KAPPA0, k0_label, scene)
-    every = [*main, *([pinv] if pinv else []), *([kappa0] if kappa0 else [])]
+    last = str(points[-1]) if points else "0"
+    t01_label = f"{last} points, threshold {PAPER_PERIOD_BOUND_PX:g} px"
+    t01 = load_run(runs_dir, THRESHOLD, t01_label, scene, last)
+    every = [*main, *(r for r in (pinv, t01, kappa0) if r is not None)]
     if not every:
         raise InputError("holds no run (run_N.mcap, summary_N.json, trajectory_N.csv)", runs_dir)
     ctrl = every[0].summary.controller
@@ -354,6 +376,7 @@ def values(
         "direct_damped": _outcome(direct, "Damped pseudo-inverse"),
         "direct_pinv": _outcome(pinv, "Plain pseudo-inverse (`--inverse pinv`)"),
         "kappa0": _outcome(kappa0, f"κ = 0 centre, {k0_label.split(',')[0]}"),
+        "threshold_run": _threshold_sentence(t01),
         "joint_trend": joint_trend(planned),
         "longest": "no planned run" if longest is None else f"{longest.report.points} points",
         **_learning(scene),

@@ -9,7 +9,7 @@ same numbers without drawing (used by the reproduction report).
 Which run is which paper figure (:func:`paper_figures`): Fig. 3 is the run planned with 0
 intermediate points, Figs. 4–8 those with 30, 40, 50, 60 and 80, and Figs. 2 and 9–12 show
 the run with the most intermediate points (80 in the paper). The point count of a run is that
-of its trajectory (steps - 2). A second run with the same count gets ``figN_<run name>``.
+of its trajectory (steps - 2). Another run with the same count gets ``figN_<run name>``.
 
 matplotlib is imported only when figures are drawn.
 """
@@ -266,8 +266,8 @@ def paper_figures(runs: Sequence[FigureRun]) -> dict[str, tuple[int, int]]:
     """Which paper figure each run gives: ``{file name: (figure number, run index)}``.
 
     Figs. 3–8 by the point counts of :data:`PAPER_POINTS` (the first run with that count is
-    ``figN``, a later one ``figN_<name>``); Figs. 2, 9–12 from the first run with the most
-    intermediate points (at least one). Runs without a trajectory give no paper figure.
+    ``figN``, a later one ``figN_<name>``); Figs. 2, 9–12 from the runs with the most
+    intermediate points (at least one), named likewise. Runs without a trajectory give none.
     """
     chosen: dict[str, tuple[int, int]] = {}
     for number, points in PAPER_POINTS.items():
@@ -276,9 +276,10 @@ def paper_figures(runs: Sequence[FigureRun]) -> dict[str, tuple[int, int]]:
             chosen[f"fig{number}" if k == 0 else f"fig{number}_{runs[r].name}"] = (number, r)
     counts = [run.points for run in runs if run.points is not None and run.points > 0]
     if counts:
-        longest = next(r for r, run in enumerate(runs) if run.points == max(counts))
+        longest = [r for r, run in enumerate(runs) if run.points == max(counts)]
         for number in PAPER_LONGEST:
-            chosen[f"fig{number}"] = (number, longest)
+            for k, r in enumerate(longest):
+                chosen[f"fig{number}" if k == 0 else f"fig{number}_{runs[r].name}"] = (number, r)
     return dict(sorted(chosen.items(), key=lambda kv: (kv[1][0], kv[0])))
 
 
