@@ -124,6 +124,29 @@ def _threshold_sentence(run: Run | None) -> str:
     )
 
 
+def _span(path: Path) -> str:
+    from vplan_cli.io.trajectory import read_trajectory
+
+    uv = read_trajectory(path).uv
+    return (
+        f"u [{uv[..., 0].min():.0f}, {uv[..., 0].max():.0f}], "
+        f"v [{uv[..., 1].min():.0f}, {uv[..., 1].max():.0f}] px"
+    )
+
+
+def _spans(runs_dir: Path, points: Sequence[int], kappa0: Run | None) -> str:
+    """The image span of the κ = 0 plan against the centroid plan of the same points."""
+    if kappa0 is None or kappa0.report.points is None:
+        return ""
+    centroid = runs_dir / f"trajectory_{kappa0.report.points}.csv"
+    if kappa0.report.points not in points or not centroid.exists():
+        return ""
+    return (
+        f"The κ = 0 plan spans {_span(runs_dir / 'trajectory_kappa0.csv')}, the centroid plan "
+        f"{_span(centroid)}."
+    )
+
+
 def runs_table(runs: Sequence[Run]) -> str:
     """The table of every run: controller, outcome, errors, joint range, periods."""
     head = (
@@ -175,8 +198,8 @@ def period_errors(runs: Sequence[Run]) -> str:
             f"{int(k)}: {e:.3g}" for k, e in zip(steps, r.period_end_errors, strict=True)
         )
         blocks.append(
-            f"- **{run.label}** ({len(r.period_end_errors)} references reached or regulated; "
-            f"reference step: error) {cells}"
+            f"- **{run.label}** ({len(r.period_end_errors)} regulated; reference step: "
+            f"error) {cells}"
         )
     return "\n".join(blocks)
 
@@ -204,7 +227,11 @@ def joint_trend(planned: Sequence[Run]) -> str:
 
 
 def verdicts(
-    direct: Run | None, pinv: Run | None, planned: Sequence[Run], longest: Run | None
+    direct: Run | None,
+    pinv: Run | None,
+    planned: Sequence[Run],
+    longest: Run | None,
+    threshold: Run | None = None,
 ) -> dict[str, str]:
     """Whether each testable claim of §4 holds on our runs, decided from the numbers."""
     out: dict[str, str] = {}
@@ -249,14 +276,21 @@ def verdicts(
         out["claim6_verdict"] = (
             "*Reproduced* (within 1 mm)." if reached else "*Not reproduced* (not within 1 mm)."
         )
-        inter = longest.report.period_end_errors[:-1]
-        below = bool(len(inter)) and bool(np.all(inter < PAPER_PERIOD_BOUND_PX))
-        out["claim5_verdict"] = (
-            "*Reproduced.*"
-            if below
-            else f"*Reproduced at our switching threshold, not at the paper's "
-            f"{PAPER_PERIOD_BOUND_PX:g} px.*"
-        )
+
+        def below(run: Run) -> bool:
+            inter = run.report.period_end_errors[:-1]
+            return bool(len(inter)) and bool(np.all(inter < PAPER_PERIOD_BOUND_PX))
+
+        bound = f"{PAPER_PERIOD_BOUND_PX:g} px"
+        if below(longest):
+            out["claim5_verdict"] = "*Reproduced.*"
+        elif threshold is not None and threshold.summary.converged and below(threshold):
+            out["claim5_verdict"] = (
+                f"*Reproduced with `--threshold {PAPER_PERIOD_BOUND_PX:g}`*; with our default "
+                f"threshold the end errors are below that threshold, not below {bound}."
+            )
+        else:
+            out["claim5_verdict"] = f"*Not reproduced at the paper's {bound}.*"
     return out
 
 
@@ -377,6 +411,7 @@ def values(
         "direct_pinv": _outcome(pinv, "Plain pseudo-inverse (`--inverse pinv`)"),
         "kappa0": _outcome(kappa0, f"κ = 0 centre, {k0_label.split(',')[0]}"),
         "threshold_run": _threshold_sentence(t01),
+        "kappa0_span": _spans(runs_dir, points, kappa0),
         "joint_trend": joint_trend(planned),
         "longest": "no planned run" if longest is None else f"{longest.report.points} points",
         **_learning(scene),
@@ -412,7 +447,7 @@ def values(
         for number in (9, 10, 11, 12):
             v[f"fig{number}_measured"] = "not run (no planned run)."
         q = np.asarray(scene.robot.q_initial if scene.robot else [], dtype=float)
-    v.update(verdicts(direct, pinv, planned, longest))
+    v.update(verdicts(direct, pinv, planned, longest, t01))
     check = jacobian_check(scene, q)
     v["jacobian_ours"] = f"{check.ours:.2g}"
     v["jacobian_typo"] = f"{check.typo * 100:.0f} %"

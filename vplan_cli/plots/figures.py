@@ -58,7 +58,7 @@ def _joint_axis(ax: Any, values: np.ndarray, limits: np.ndarray) -> None:
     finite = finite[np.isfinite(finite)]
     bound = float(np.max(np.abs(limits)))
     if finite.size and bound > 0 and float(np.max(np.abs(finite))) > 10 * bound:
-        ax.set_yscale("symlog", linthresh=bound)
+        ax.set_yscale("symlog", linthresh=bound, linscale=2.0)
         ax.set_ylabel(f"{ax.get_ylabel()}, log beyond ±{bound:.3g}")
 
 
