@@ -42,10 +42,13 @@ def test_make_figures_on_a_reduced_set(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     figs = tmp_path / "out" / "figures"
-    # 0 and 3 points: Fig. 3 (and its plain-pinv twin) and the figures of the longest run;
-    # Figs. 4-8 need 30..80 points and are not drawn
+    # 0 and 3 points: Fig. 3 (and its plain-pinv twin) and the figures of the longest count,
+    # for the main run and its 0.1 px and kappa = 0 twins; Figs. 4-8 need 30..80 points
     numbered = {p.name for p in figs.glob("fig*.png")}
-    assert numbered == {f"fig{n}.png" for n in (2, 3, 9, 10, 11, 12)} | {"fig3_run_0_pinv.png"}
+    longest = (2, 9, 10, 11, 12)
+    expected = {f"fig{n}.png" for n in (3, *longest)} | {"fig3_run_0_pinv.png"}
+    expected |= {f"fig{n}_run_{twin}.png" for n in longest for twin in ("threshold01", "kappa0")}
+    assert numbered == expected
     assert all((figs / n).read_bytes()[:8] == PNG for n in numbered)
     assert (figs / "comparison_joint_ranges.png").exists()  # the comparisons stay beside
 
