@@ -10,6 +10,7 @@ printing (warnings go to a ``warn`` callback, by default a ``VplanWarning``)::
     plan(params, points)                      -> Trajectory
     plan_in_view(params, points, size, margin) -> KeptInView(trajectory, record)
     servo(trajectory, scene, settings, estimate) -> ServoResult(run, summary)
+    figures(out, trajectories, runs, scene, paper=...) -> FiguresResult(paths, runs, paper)
 
 Reading and writing the files is the I/O layer's (``vplan_cli.io``: ``read_model``,
 ``write_model``, ``read_trajectory``, ...). Errors are the hierarchy of ``vplan_cli.errors``.
@@ -38,19 +39,25 @@ from vplan_cli.pipeline.simulation import (
     render_learning,
     simulate,
 )
+from vplan_cli.plots.drawing import FigureRun, FiguresResult, RunReport
+from vplan_cli.plots.drawing import draw_figures as figures
 
 __all__ = [
     "CapturedFrames",
     "EstimateErrors",
     "Extraction",
+    "FigureRun",
+    "FiguresResult",
     "KeptInView",
     "RenderedLearning",
+    "RunReport",
     "ServoResult",
     "ServoSetup",
     "Simulation",
     "capture",
     "controller_estimate",
     "extract",
+    "figures",
     "learning_poses_of",
     "load_images",
     "plan",
