@@ -301,6 +301,7 @@ class JacobianCheck:
     ours: float
     typo: float
     unshifted: float
+    singular_values: np.ndarray
 
 
 def jacobian_check(scene: Scene, q: np.ndarray, h: float = 1e-6) -> JacobianCheck:
@@ -342,7 +343,7 @@ def jacobian_check(scene: Scene, q: np.ndarray, h: float = 1e-6) -> JacobianChec
     def rel(J: np.ndarray) -> float:
         return float(np.linalg.norm(J - fd) / np.linalg.norm(fd))
 
-    return JacobianCheck(rel(ours), rel(typo), rel(unshifted))
+    return JacobianCheck(rel(ours), rel(typo), rel(unshifted), np.linalg.svd(fd, compute_uv=False))
 
 
 def _learning(scene: Scene) -> dict[str, str]:
@@ -452,6 +453,13 @@ def values(
     v["jacobian_ours"] = f"{check.ours:.2g}"
     v["jacobian_typo"] = f"{check.typo * 100:.0f} %"
     v["jacobian_unshifted"] = f"{check.unshifted * 100:.0f} %"
+    sv = check.singular_values
+    v["jacobian_rank"] = (
+        f"rank {int(np.sum(sv > 1e-6 * sv[0]))} of {len(sv)} (singular values "
+        f"{sv[0]:.3g} … {sv[-1]:.2g} px/rad)"
+    )
+    offsets = [r.summary.desired_image_offset_px for r in main]
+    v["desired_offset"] = f"{max(offsets):.1e} px" if offsets else "–"
     v["fig_longest"] = ", ".join(f"Fig. {n}" for n in PAPER_LONGEST)
     return v
 
