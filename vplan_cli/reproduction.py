@@ -58,6 +58,8 @@ class Run:
     label: str
     summary: Summary
     report: RunReport
+    path_length_m: float
+    straight_m: float
 
 
 def load_run(
@@ -73,7 +75,16 @@ def load_run(
     if not (bag.exists() and summary.exists() and traj.exists()):
         return None
     figure_run = FigureRun(f"run_{key}", label, read_run_log(bag), read_trajectory(traj))
-    return Run(key, label, read_model(summary, Summary), measure_run(figure_run, scene))
+    p = figure_run.log.positions()
+    length = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    return Run(
+        key,
+        label,
+        read_model(summary, Summary),
+        measure_run(figure_run, scene),
+        length,
+        float(np.linalg.norm(p[-1] - p[0])),
+    )
 
 
 def _g(x: float | None, digits: int = 3) -> str:
@@ -442,7 +453,12 @@ def values(
             f"{r.points} points: final position error {_g(s.final_position_error_m * 1e3)} mm, "
             f"rotation error {_g(s.final_rotation_error_rad * 1e3)} mrad."
         )
-        v["fig12_measured"] = v["fig11_measured"]
+        v["fig12_measured"] = (
+            f"{r.points} points: the end-effector travels {longest.path_length_m:.3f} m for a "
+            f"straight-line distance of {longest.straight_m:.3f} m (ratio "
+            f"{longest.path_length_m / max(longest.straight_m, 1e-12):.3f}); "
+            + v["fig11_measured"].split(": ", 1)[1]
+        )
         q = np.asarray(scene.robot.q_initial if scene.robot else [], dtype=float)
     else:
         for number in (9, 10, 11, 12):
