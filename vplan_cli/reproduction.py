@@ -465,6 +465,9 @@ def values(
             v[f"fig{number}_measured"] = "not run (no planned run)."
         q = np.asarray(scene.robot.q_initial if scene.robot else [], dtype=float)
     v.update(verdicts(direct, pinv, planned, longest, t01))
+    devs = [(r.report.points, r.report.max_path_deviation_px) for r in planned]
+    v["dev_fewest"] = f"{_g(devs[0][1])} px ({devs[0][0]} points)" if devs else "–"
+    v["dev_most"] = f"{_g(devs[-1][1])} px ({devs[-1][0]} points)" if devs else "–"
     check = jacobian_check(scene, q)
     v["jacobian_ours"] = f"{check.ours:.2g}"
     v["jacobian_typo"] = f"{check.typo * 100:.0f} %"
