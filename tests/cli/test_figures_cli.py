@@ -243,3 +243,4 @@ def test_out_that_is_a_file(
     assert code == 1
     assert stderr == f"error: {out}: exists and is not a directory\n"
     assert out.read_text() == "x"
+

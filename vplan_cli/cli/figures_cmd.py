@@ -155,6 +155,8 @@ def figures(
         typer.echo(report.line())
     for number, name in sorted(result.paper.items()):
         typer.echo(f"Fig. {number}: from {name}")
+    if paper and not result.paper:
+        typer.echo("no paper figure: --paper-figures needs runs with their --trajectory")
     written = ", ".join(p.name for p in result.paths)
     typer.echo(f"wrote {len(result.paths)} figures to {out}: {written}")
 
