@@ -243,4 +243,3 @@ def test_out_that_is_a_file(
     assert code == 1
     assert stderr == f"error: {out}: exists and is not a directory\n"
     assert out.read_text() == "x"
-
