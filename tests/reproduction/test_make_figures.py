@@ -65,7 +65,7 @@ def test_make_figures_on_a_reduced_set(tmp_path: Path) -> None:
         lo, hi = (float(x) for x in re.findall(r"-?\d+\.\d+", cells[8]))
         assert lo == pytest.approx(min(s["joint_min"]), abs=6e-3)
         assert hi == pytest.approx(max(s["joint_max"]), abs=6e-3)
-    assert "Fig. 7 — 60 intermediate points" in text and "60 points: not run." in text
+    assert "- Fig. 7 (not drawn): 60 points: not run." in text
     # the regulation error at the end of every reference of the 3-point run: steps 1..4
     line = next(ln for ln in text.splitlines() if ln.startswith("- **3 points**"))
     steps = [int(k) for k in re.findall(r"\b(\d+): [\d.e+-]+", line)]
