@@ -104,6 +104,7 @@ bench-inview: $(STAMP)
 ## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
 bench-accuracy: $(STAMP)
 	$(PY) benchmarks/bench_markers.py
+	$(PY) benchmarks/bench_markers.py --photos
 	$(PY) benchmarks/bench_noise.py
 	$(PY) benchmarks/learning_motions.py
 	$(PY) benchmarks/compare_centres.py

@@ -5,7 +5,13 @@ noise and blur levels and prints the RMS and largest error of the extracted feat
 (edge-fit corners, the default of ``vplan extract``, and OpenCV's cornerSubPix for comparison).
 Goal (issue 3): RMS <= 0.1 px noise-free, <= 0.3 px at sigma = 2 grey levels.
 
-Run: .venv/bin/python benchmarks/bench_markers.py [--seeds N] [--supersample S]
+With ``--photos``: per ``--refine`` mode, recall and centre difference on the real
+photographs of tests/data/apriltag_photos against AprilTag 3's centres (reference.json),
+detections AprilTag 3 does not report, tags flagged unrefined; and the centre error on
+exact renders of a 4 cm tag tilted 0..70 degrees away from the camera (0.7 px blur, 2 grey
+levels of noise).
+
+Run: .venv/bin/python benchmarks/bench_markers.py [--seeds N] [--supersample S] [--photos]
 """
 
 from __future__ import annotations
@@ -28,11 +34,95 @@ NOISE_GREY = (0.0, 1.0, 2.0, 4.0)
 BLUR_PX = (0.0, 0.7, 1.5, 2.5)
 
 
+PHOTOS = Path(__file__).resolve().parents[1] / "tests" / "data" / "apriltag_photos"
+MODES = ("edges", "subpix", "apriltag", "contour", "none")
+
+
+def photos() -> None:
+    """Recall and centre difference against AprilTag 3 on the real photographs, per mode."""
+    import json
+
+    from vplan_cli.core.detection import diagonal_intersection, find_tags
+
+    reference = json.loads((PHOTOS / "reference.json").read_text())
+    images = {name: cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE) for name in reference}
+    total = sum(map(len, reference.values()))
+    wide = sum(t["width_px"] >= 20 for tags in reference.values() for t in tags)
+    print(f"{len(images)} photographs, {total} AprilTag 3 tags ({wide} at least 20 px wide)")
+    print(f"{'mode':>8} | found | >=20px | median    p90    max | others unrefined")
+    for mode in MODES:
+        errors, others, unrefined, found_wide = [], 0, 0, 0
+        for name, tags in reference.items():
+            found = find_tags(images[name], mode)  # type: ignore[arg-type]
+            used: set[int] = set()
+            for tag in tags:
+                centre = np.asarray(tag["centre"])
+                best = None
+                for k, quad in enumerate(found):
+                    if quad.id != tag["id"] or k in used:
+                        continue
+                    d = float(np.linalg.norm(diagonal_intersection(quad.corners) - centre))
+                    if d < 0.25 * tag["width_px"] and (best is None or d < best[0]):
+                        best = (d, k)
+                if best is None:
+                    continue
+                used.add(best[1])
+                errors.append(best[0])
+                found_wide += tag["width_px"] >= 20
+                unrefined += found[best[1]].failure is not None
+            others += len(found) - len(used)
+        e = np.asarray(errors)
+        print(
+            f"{mode:>8} | {e.size:5d} | {found_wide:6d} | {np.median(e):6.3f} "
+            f"{np.percentile(e, 90):6.3f} {e.max():6.3f} | {others:6d} {unrefined:9d}"
+        )
+    print("renders: 4 cm tag at 0.8 m tilted away from the camera, blur 0.7 px, noise 2 grey")
+    import math
+
+    from scipy.spatial.transform import Rotation
+
+    from vplan_cli.core.geometry import transform
+    from vplan_cli.core.rendering import TagModel, apply_homography, tag_frame
+
+    K = np.array([[900.0, 0.0, 320.4], [0.0, 900.0, 239.6], [0.0, 0.0, 1.0]])
+    cam = transform(Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(), np.array([0, 0, 0.8]))
+    print(f"{'tilt':>5} | " + " | ".join(f"{m:>8} max  unref" for m in MODES))
+    for tilt in (0, 20, 40, 55, 65, 70):
+        stats: dict[str, list[float]] = {m: [] for m in MODES}
+        flags = dict.fromkeys(MODES, 0)
+        for seed in range(8):
+            rng = np.random.default_rng([seed, tilt])
+            phi = rng.uniform(0, 2 * math.pi)
+            axis = np.array([math.cos(phi), math.sin(phi), 0.0])
+            normal = Rotation.from_rotvec(math.radians(tilt) * axis).apply([0, 0, 1.0])
+            centre = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0])
+            up = [rng.uniform(-1, 1), 1, 0]
+            tag = TagModel(id=5, eTt=tag_frame(centre, normal, up), size_m=0.04)
+            views = tag_views(K, cam, np.eye(4), [tag])
+            grey = sensor_image(render_tags(640, 480, views, 120.0), 0.7, 2.0, rng)
+            truth = apply_homography(views[0].H, np.array([[5.0, 5.0]]))[0]
+            for mode in MODES:
+                det = detect_tags(grey, mode)  # type: ignore[arg-type]
+                if 5 in det.corners:
+                    stats[mode].append(float(np.linalg.norm(det.centres()[5] - truth)))
+                    flags[mode] += 5 in det.unrefined
+        print(
+            f"{tilt:5d} | "
+            + " | ".join(
+                f"{max(stats[m]) if stats[m] else float('nan'):13.3f} {flags[m]:5d}" for m in MODES
+            )
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=2, help="noise draws per level")
     parser.add_argument("--supersample", type=int, default=8)
+    parser.add_argument("--photos", action="store_true", help="real photographs and tilts")
     args = parser.parse_args()
+    if args.photos:
+        photos()
+        return
 
     scene = read_model(SCENE, Scene)
     assert scene.markers is not None and scene.camera.width and scene.camera.height

@@ -217,7 +217,7 @@ def test_capture_reads_compressed_images_by_time(vplan: Any, small: Path, tmp_pa
             ["--topic", "/nope", *FRAMES],
             1,
             [
-                "--topic: no topic '/nope' in cam.bag; it has: /camera/camera_info (sensor_msgs/msg/CameraInfo)"
+                "cam.bag: --topic: no topic '/nope' in bag; topics in bag: /camera/camera_info (sensor_msgs/msg/CameraInfo)"
             ],
         ),
         (
@@ -228,12 +228,12 @@ def test_capture_reads_compressed_images_by_time(vplan: Any, small: Path, tmp_pa
         (
             ["--topic", IMAGE_TOPIC, *FRAMES[:4], "--frame", "desired=5"],
             1,
-            ["--frame: desired=5: index out of range", "has 5 messages (0..4)"],
+            ["cam.bag: --frame desired=5: index out of range", "has 5 messages (0..4)"],
         ),
         (
             ["--topic", IMAGE_TOPIC, *FRAMES[:4], "--frame", "desired=@60"],
             1,
-            ["--frame: desired=@60: after the end of the bag (8.000 s)"],
+            ["cam.bag: --frame desired=@60: after the end of the bag (8.000 s)"],
         ),
         (["--topic", IMAGE_TOPIC, *FRAMES[:4]], 2, ["--frame: need frames for desired"]),
         (
@@ -259,7 +259,7 @@ def test_capture_reads_compressed_images_by_time(vplan: Any, small: Path, tmp_pa
         (
             ["--topic", CAMERA_INFO_TOPIC, *FRAMES],
             1,
-            ["holds sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image"],
+            ["has type sensor_msgs/msg/CameraInfo, expected sensor_msgs/msg/Image"],
         ),
     ],
 )

@@ -152,7 +152,9 @@ def test_edge_refinement_beats_opencv_subpix() -> None:
 def test_refinement_keeps_the_corners_it_cannot_measure() -> None:
     flat = np.full((100, 100), 128, dtype=np.uint8)
     quad = np.array([[30.0, 30.0], [70.0, 30.0], [70.0, 70.0], [30.0, 70.0]])
-    assert np.array_equal(refine_by_edges(flat, quad), quad)
+    fit = refine_by_edges(flat, quad)
+    assert np.array_equal(fit.corners, quad)
+    assert fit.failure is not None and "side" in fit.failure
 
 
 def test_a_tag_seen_twice_is_a_duplicate_and_an_empty_image_has_no_tags() -> None:

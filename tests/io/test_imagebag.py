@@ -109,22 +109,22 @@ def test_missing_topic_lists_the_topics_there_are(tmp_path: Path) -> None:
     path = _bag(tmp_path, "ros1", _frames())
     with pytest.raises(InputError, match="no topic '/cam/left'") as err:
         read_bag_frames(path, "/cam/left", SPECS)
-    assert err.value.source == "--topic"
+    assert err.value.source == str(path) and err.value.message.startswith("--topic: ")
     assert "/camera/image_raw (sensor_msgs/msg/Image)" in err.value.message
     assert "/camera/camera_info (sensor_msgs/msg/CameraInfo)" in err.value.message
     with pytest.raises(InputError, match="no topic '/info'") as err:
         read_bag_frames(path, IMAGE_TOPIC, SPECS, "/info")
-    assert err.value.source == "--camera-info"
+    assert err.value.source == str(path) and err.value.message.startswith("--camera-info: ")
 
 
 def test_wrong_message_types_are_named(tmp_path: Path) -> None:
     path = _bag(tmp_path, "mcap", _frames())
     with pytest.raises(
-        InputError, match="holds sensor_msgs/msg/CameraInfo, not sensor_msgs/msg/Image"
+        InputError, match="has type sensor_msgs/msg/CameraInfo, expected sensor_msgs/msg/Image"
     ):
         read_bag_frames(path, CAMERA_INFO_TOPIC, SPECS)
     with pytest.raises(
-        InputError, match="holds sensor_msgs/msg/Image, not sensor_msgs/msg/CameraInfo"
+        InputError, match="has type sensor_msgs/msg/Image, expected sensor_msgs/msg/CameraInfo"
     ):
         read_bag_frames(path, IMAGE_TOPIC, SPECS, IMAGE_TOPIC)
 
@@ -206,3 +206,33 @@ def test_writing_replaces_an_old_bag_atomically(tmp_path: Path) -> None:
     write_image_bag(path, _frames(count=3), "mcap")
     assert read_bag_frames(path, IMAGE_TOPIC, {"initial": FrameSpec.parse("0")}).message_count == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam"]
+
+
+def test_ros2_type_names_without_msg_are_read(tmp_path: Path) -> None:
+    """ROS 2 bags of 2019 name their types ``sensor_msgs/Image`` and carry no definitions."""
+    import sqlite3
+
+    from vplan_cli.io.imagebag import CAMERA_INFO_TOPIC, FrameSpec, read_bag_frames
+
+    out = tmp_path / "dashing"
+    frames = [
+        Frame(
+            image=np.full((8, 10), 40 * k, np.uint8), stamp_ns=(k + 1) * 10**9, sensor_size=(10, 8)
+        )
+        for k in range(3)
+    ]
+    write_image_bag(out, frames, "sqlite3")
+    con = sqlite3.connect(next(out.glob("*.db3")))
+    con.execute("update topics set type = replace(type, '/msg/', '/')")
+    con.execute("delete from message_definitions")
+    con.commit()
+    con.close()
+    meta = out / "metadata.yaml"
+    meta.write_text(meta.read_text().replace("/msg/", "/"))
+    read = read_bag_frames(out, IMAGE_TOPIC, {"initial": FrameSpec(index=2)}, CAMERA_INFO_TOPIC)
+    assert read.message_type == "sensor_msgs/msg/Image"
+    assert read.frames["initial"].image[0, 0] == 80
+    assert read.frames["initial"].camera is not None
+    with pytest.raises(InputError) as err:
+        read_bag_frames(out, "/nope", {"initial": FrameSpec(index=0)})
+    assert str(err.value).startswith(f"{out}: --topic: no topic '/nope' in bag")

@@ -17,10 +17,12 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from vplan_cli.core.detection import Refinement
+from vplan_cli.core.stills import MIN_STILL_S, STILL_TOLERANCE_PX
 from vplan_cli.errors import UsageError, about
 
 if TYPE_CHECKING:
-    from vplan_cli.io.imagebag import BagStorage, Progress
+    from vplan_cli.io.imagebag import BagStorage, Frame, Progress
+    from vplan_cli.io.scene import Scene
     from vplan_cli.pipeline import RenderedLearning
 
 
@@ -79,8 +81,12 @@ def write_rendered(
     out: Path,
     bag: Path | None,
     storage: BagStorage | None,
+    recording: tuple[Scene, float, float, float, int] | None = None,
 ) -> list[str]:
     """Write the rendered images, capture.json and the bag of ``vplan simulate``; warn.
+
+    With ``recording`` = (scene, fps, hold s, move s, seed) the bag is a continuous
+    recording of the learning poses (``pipeline.recording_frames``), rendered frame by frame.
 
     Returns:
         Report lines for the user.
@@ -88,7 +94,23 @@ def write_rendered(
     from vplan_cli.io.capture import write_capture
     from vplan_cli.io.imagebag import IMAGE_TOPIC, write_image_bag
 
-    if bag is not None:
+    if bag is not None and recording is not None:
+        from vplan_cli.pipeline import recording_frames, recording_length
+
+        assert storage is not None
+        scene, fps, hold, move, seed = recording
+        with about(scene_path):
+            total = recording_length(scene, fps, hold, move)
+            frames = recording_frames(scene, fps, hold, move, seed)
+            with _progress_bar(f"recording {bag.name}") as progress:
+
+                def counted() -> Iterator[Frame]:
+                    for n, item in enumerate(frames):
+                        progress(n + 1, total)
+                        yield item
+
+                write_image_bag(bag, counted(), storage, compressed_topic=None)
+    elif bag is not None:
         assert storage is not None
         write_image_bag(bag, rendered.frames(), storage)
     target = write_capture(out, rendered.capture(scene_path, bag, storage), rendered.png_files())
@@ -99,7 +121,14 @@ def write_rendered(
         f"wrote {target}: {len(roles)} rendered {rendered.width}x{rendered.height} images "
         f"({', '.join(roles)})"
     ]
-    if bag is not None:
+    if bag is not None and recording is not None:
+        _, fps, hold, move, _ = recording
+        lines.append(
+            f"wrote {bag} ({storage}): a continuous recording at {fps:g} Hz, holds of {hold:g} s, "
+            f"moves of {move:g} s, {IMAGE_TOPIC} (Image), /camera/camera_info; capture with: "
+            f"--still {','.join(roles)}"
+        )
+    elif bag is not None:
         spec = " ".join(f"--frame {role}={k}" for k, role in enumerate(roles))
         lines.append(
             f"wrote {bag} ({storage}): {IMAGE_TOPIC} (Image), {IMAGE_TOPIC}/compressed (png), "
@@ -153,15 +182,34 @@ def capture(
     topic: Annotated[
         str, typer.Option("--topic", help="Image topic (sensor_msgs/Image or CompressedImage).")
     ],
+    out: Annotated[Path, typer.Option("--out", help="Output directory (images + capture.json).")],
     frame: Annotated[
-        list[str],
+        list[str] | None,
         typer.Option(
             "--frame",
             help="ROLE=SPEC: a 0-based message index (initial=3) or @seconds from the bag's "
             "start (initial=@12.5). Repeat per role.",
         ),
-    ],
-    out: Annotated[Path, typer.Option("--out", help="Output directory (images + capture.json).")],
+    ] = None,
+    still: Annotated[
+        str | None,
+        typer.Option(
+            "--still",
+            help="ROLE,ROLE,...: find the recording's still segments and assign them in time "
+            "order to these roles (instead of --frame); extract averages each segment.",
+        ),
+    ] = None,
+    min_still: Annotated[
+        float,
+        typer.Option("--min-still", help="Shortest hold that is a still segment, s (--still)."),
+    ] = MIN_STILL_S,
+    still_tolerance: Annotated[
+        float,
+        typer.Option(
+            "--still-tolerance",
+            help="Largest frame-to-frame motion of a tag centre that is still noise, px.",
+        ),
+    ] = STILL_TOLERANCE_PX,
     camera_info: Annotated[
         str | None,
         typer.Option(
@@ -170,6 +218,13 @@ def capture(
     ] = None,
 ) -> None:
     """Pick the learning frames out of a recorded bag: DIR/<role>.png|jpg + DIR/capture.json."""
+    if still is not None:
+        if frame:
+            raise UsageError("give --frame or --still, not both", "--still")
+        _capture_still(bag, topic, still, out, camera_info, min_still, still_tolerance)
+        return
+    if not frame:
+        raise UsageError("need --frame ROLE=SPEC per role, or --still ROLE,ROLE,...", "--frame")
     from vplan_cli.io.capture import write_capture
     from vplan_cli.io.imagebag import FrameSpec
     from vplan_cli.pipeline import capture as run
@@ -185,6 +240,30 @@ def capture(
     typer.echo(
         f"wrote {target}: {len(got.files)} frames of {read.message_count} on {topic} "
         f"({read.storage}): {picked}"
+    )
+
+
+def _capture_still(
+    bag: Path,
+    topic: str,
+    still: str,
+    out: Path,
+    camera_info: str | None,
+    min_still: float,
+    tolerance: float,
+) -> None:
+    from vplan_cli.io.still_capture import parse_still_roles
+    from vplan_cli.pipeline import capture_still
+
+    roles = parse_still_roles(still)
+    with _progress_bar(f"scanning {bag.name}") as progress:
+        done = capture_still(bag, topic, roles, out, camera_info, min_still, tolerance, progress)
+    listing = ", ".join(
+        f"{role} {seg.describe()} ({seg.frame_count} frames)" for role, seg in done.segments.items()
+    )
+    typer.echo(
+        f"wrote {done.target}: {len(done.segments)} still segments of "
+        f"{done.info.message_count} frames on {topic} ({done.info.storage}): {listing}"
     )
 
 
@@ -217,11 +296,11 @@ def extract(
     from vplan_cli.io.capture import read_capture
     from vplan_cli.io.files import write_model
     from vplan_cli.pipeline import extract as run
-    from vplan_cli.pipeline import load_images
+    from vplan_cli.pipeline import load_frames
 
     cap = read_capture(capture_file)
     with about(capture_file):
-        images = load_images(capture_file, cap)
+        images = load_frames(capture_file, cap)
         found = run(
             cap,
             images,

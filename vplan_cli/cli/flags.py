@@ -41,6 +41,12 @@ SETTING_FLAGS: dict[str, str] = {
     "format": "--format",
     "image_size": "--keep-in-view",
     "margin_px": "--margin",
+    "fps": "--fps",
+    "hold": "--hold",
+    "move": "--move",
+    "still": "--still",
+    "min_still": "--min-still",
+    "still_tolerance": "--still-tolerance",
 }
 """Stage parameter -> the flag that sets it."""
 

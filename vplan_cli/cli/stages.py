@@ -31,6 +31,20 @@ def simulate(
         BagStorageChoice | None,
         typer.Option("--bag-storage", help="ROS2 storage of --bag (default mcap)."),
     ] = None,
+    fps: Annotated[
+        float | None,
+        typer.Option(
+            "--fps",
+            help="Record --bag as a continuous recording at this frame rate: the robot holds "
+            "each learning pose and moves smoothly in between (for capture --still).",
+        ),
+    ] = None,
+    hold: Annotated[
+        float, typer.Option("--hold", help="With --fps: hold at each learning pose, s.")
+    ] = 1.2,
+    move: Annotated[
+        float, typer.Option("--move", help="With --fps: smooth motion between poses, s.")
+    ] = 1.0,
 ) -> None:
     """Simulate the learning images of a scene: DIR/features.json (exact projections + noise).
 
@@ -60,8 +74,13 @@ def simulate(
     )
     with about(scene):
         sim = run(scn, noise, seed, warn=lambda _text: None)  # warned after writing
+    if fps is not None and bag is None:
+        raise UsageError("needs --bag", "--fps")
+    recording = None if fps is None else (scn, fps, hold, move, seed)
     rendered = (
-        [] if sim.rendered is None else write_rendered(scene, sim.rendered, out, bag, storage)
+        []
+        if sim.rendered is None
+        else write_rendered(scene, sim.rendered, out, bag, storage, recording)
     )
     roles = list(sim.features.roles())
     target = out / "features.json"

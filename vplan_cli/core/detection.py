@@ -3,11 +3,14 @@
 The feature point of a tag is its centre, taken as the intersection of the tag's two
 diagonals: a homography maps lines to lines, so this is the exact image of the centre,
 unlike the mean of the four corners (biased under perspective).
+
+Pixel convention: integer ``(u, v)`` is the centre of pixel ``(row v, column u)`` (OpenCV's;
+the AprilTag C library puts pixel centres at ``i + 0.5``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
@@ -17,7 +20,7 @@ from vplan_cli.errors import DegenerateGeometryError
 
 class Refinement(StrEnum):
     """Corner refinement of :func:`detect_tags`: ``edges`` (line fits to the tag sides) or
-    OpenCV's own (``subpix`` is cornerSubPix)."""
+    OpenCV's own (``subpix`` is cornerSubPix, ``apriltag`` corrected by -0.5 px)."""
 
     edges = "edges"
     subpix = "subpix"
@@ -28,12 +31,83 @@ class Refinement(StrEnum):
 
 REFINEMENTS: tuple[Refinement, ...] = tuple(Refinement)
 
+TAG_CELLS = 8
+"""Cells across the black square of a 36h11 tag: 6 data bits and a one-cell black border."""
+
 EDGE_PROFILE_CELLS = 0.5
-"""Half-length of an intensity profile across an edge of the black square, in tag cells
-(the white quiet zone and the black border are one cell wide each)."""
+"""Half-length of an intensity profile across a side of the black square, in tag cells
+(the black border and the white quiet zone are one cell wide each)."""
+
+EDGE_PROFILE_MARGIN = 0.1
+"""An edge found in the outer part of its profile (this fraction at either end) is not
+trusted: the profile did not straddle the edge."""
 
 EDGE_SPAN = (0.15, 0.85)
 """Part of each side, as fractions of its length, where edge points are sampled (off corners)."""
+
+STEP_FIT_CELLS = (0.4, 0.6)
+"""Inward and outward reach of the profiles of the blurred-step fit, in cells."""
+
+STEP_FIT_BELOW_PX = 4.0
+"""Sides whose cells are narrower than this (px, across the side) take their final edge
+points from the blurred-step fit: there the levels read at the cell centres are not
+plateaus. Wider cells keep the area rule, exact for any symmetric blur."""
+
+EDGE_MAX_SHIFT_CELLS = 1.0
+"""A refined corner further than this from the detector's (in cells, at least 1.5 px) means
+a side locked on to something else: the refinement failed."""
+
+EDGE_MAX_RMS_CELLS = 0.15
+"""Edge points further from their fitted line than this RMS (in cells, at least 0.3 px):
+the side is not a straight edge (occlusion, glare)."""
+
+APRILTAG_REFINE_OFFSET = -0.5
+"""OpenCV's CORNER_REFINE_APRILTAG returns corners in the AprilTag convention (pixel
+centres at i + 0.5): this is added to them. Measured on exact renders, the raw offset is
+(+0.47, +0.48) px (``benchmarks/bench_markers.py``)."""
+
+
+@dataclass(frozen=True)
+class DetectorSettings:
+    """OpenCV ArucoDetector parameters that differ from its defaults, chosen by measurement.
+
+    The choices and the measurement behind them: ``benchmarks/bench_markers.py --photos``
+    (recall and false positives on the photographs of ``tests/data/apriltag_photos`` and on
+    renders); see docs/pitfalls.md.
+    """
+
+    adaptive_window_max: int = 33
+    adaptive_window_step: int = 10
+    error_correction_rate: float = 0.6
+    pixels_per_cell: int = 8
+    ignored_margin_per_cell: float = 0.13
+    polygon_accuracy_rate: float = 0.03
+    min_perimeter_rate: float = 0.03
+
+
+DEFAULT_SETTINGS = DetectorSettings()
+
+
+@dataclass(frozen=True)
+class TagQuad:
+    """One detected tag.
+
+    Attributes:
+        id: tag id.
+        corners: (4, 2) corners of the black square, top-left, top-right, bottom-right,
+            bottom-left as read (pixels).
+        failure: why the requested refinement failed (the corners are then the detector's
+            own), or None.
+    """
+
+    id: int
+    corners: np.ndarray
+    failure: str | None = None
+
+    @property
+    def width_px(self) -> float:
+        """Mean side length, px."""
+        return float(np.mean(np.linalg.norm(self.corners - np.roll(self.corners, -1, 0), axis=1)))
 
 
 @dataclass(frozen=True)
@@ -43,10 +117,13 @@ class Detections:
     Attributes:
         corners: id -> (4, 2) corners, top-left, top-right, bottom-right, bottom-left as read.
         duplicates: ids found more than once (left out of ``corners``).
+        unrefined: id -> why its refinement failed; its corners (in ``corners``) are then
+            the detector's own, less accurate.
     """
 
     corners: dict[int, np.ndarray]
     duplicates: tuple[int, ...] = ()
+    unrefined: dict[int, str] = field(default_factory=dict)
 
     def centres(self) -> dict[int, np.ndarray]:
         """id -> (2,) tag centre, the intersection of the diagonals."""
@@ -67,18 +144,7 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
     return np.asarray(p[:2] / p[2])
 
 
-def detect_tags(grey: np.ndarray, refinement: Refinement = Refinement.edges) -> Detections:
-    """Detect AprilTag 36h11 tags in an 8-bit grey image with sub-pixel corners.
-
-    Args:
-        grey: (H, W) uint8 image.
-        refinement: ``edges`` (default): lines fitted to sub-pixel points of the black
-            square's four sides, corners at their intersections (:func:`refine_by_edges`);
-            otherwise OpenCV's corner refinement alone (``subpix`` is cornerSubPix).
-
-    Returns:
-        The detections by id.
-    """
+def _aruco_detector(refinement: Refinement, settings: DetectorSettings) -> object:
     import cv2
 
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
@@ -94,112 +160,336 @@ def detect_tags(grey: np.ndarray, refinement: Refinement = Refinement.edges) -> 
     params.relativeCornerRefinmentWinSize = 0.3
     params.cornerRefinementMaxIterations = 100
     params.cornerRefinementMinAccuracy = 0.001
-    detector = cv2.aruco.ArucoDetector(dictionary, params)
-    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(grey))
+    params.adaptiveThreshWinSizeMax = settings.adaptive_window_max
+    params.adaptiveThreshWinSizeStep = settings.adaptive_window_step
+    params.errorCorrectionRate = settings.error_correction_rate
+    params.perspectiveRemovePixelPerCell = settings.pixels_per_cell
+    params.perspectiveRemoveIgnoredMarginPerCell = settings.ignored_margin_per_cell
+    params.polygonalApproxAccuracyRate = settings.polygon_accuracy_rate
+    params.minMarkerPerimeterRate = settings.min_perimeter_rate
+    return cv2.aruco.ArucoDetector(dictionary, params)
+
+
+def find_tags(
+    grey: np.ndarray,
+    refinement: Refinement = Refinement.edges,
+    settings: DetectorSettings = DEFAULT_SETTINGS,
+) -> list[TagQuad]:
+    """Every AprilTag 36h11 tag in an 8-bit grey image (duplicate ids included).
+
+    Args:
+        grey: (H, W) uint8 image.
+        refinement: ``edges`` (default): lines fitted to sub-pixel points of the black
+            square's four sides, corners at their intersections (:func:`refine_by_edges`);
+            otherwise OpenCV's corner refinement alone (``subpix`` is cornerSubPix,
+            ``apriltag`` is corrected by :data:`APRILTAG_REFINE_OFFSET`).
+        settings: the detector's parameters.
+
+    Returns:
+        The tags in the order the detector reports them.
+    """
+    detector = _aruco_detector(refinement, settings)
+    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(grey))  # type: ignore[attr-defined]
+    if ids is None:
+        return []
+    tags = []
+    for quad, tag_id in zip(corners, ids.ravel(), strict=True):
+        c = np.asarray(quad, dtype=float).reshape(4, 2)
+        if refinement == "apriltag":
+            c = c + APRILTAG_REFINE_OFFSET
+        tags.append(TagQuad(id=int(tag_id), corners=c))
+    if refinement == "edges":
+        image = np.asarray(grey, dtype=float)
+        refined = []
+        for tag in tags:
+            fit = refine_by_edges(image, tag.corners)
+            refined.append(TagQuad(id=tag.id, corners=fit.corners, failure=fit.failure))
+        tags = refined
+    return tags
+
+
+def detect_tags(
+    grey: np.ndarray,
+    refinement: Refinement = Refinement.edges,
+    settings: DetectorSettings = DEFAULT_SETTINGS,
+) -> Detections:
+    """Detect AprilTag 36h11 tags in an 8-bit grey image with sub-pixel corners, by id.
+
+    See :func:`find_tags`. An id seen more than once is left out (in ``duplicates``); a
+    tag whose refinement failed is kept with the detector's corners and named in
+    ``unrefined``.
+    """
     found: dict[int, np.ndarray] = {}
+    unrefined: dict[int, str] = {}
     duplicates: set[int] = set()
-    if ids is not None:
-        for quad, tag_id in zip(corners, ids.ravel(), strict=True):
-            key = int(tag_id)
-            if key in found:
-                duplicates.add(key)
-            found[key] = np.asarray(quad, dtype=float).reshape(4, 2)
+    for tag in find_tags(grey, refinement, settings):
+        if tag.id in found:
+            duplicates.add(tag.id)
+        found[tag.id] = tag.corners
+        if tag.failure is not None:
+            unrefined[tag.id] = tag.failure
     for key in duplicates:
         del found[key]
-    if refinement == "edges":
-        found = {key: refine_by_edges(grey, quad) for key, quad in found.items()}
-    return Detections(corners=found, duplicates=tuple(sorted(duplicates)))
+        unrefined.pop(key, None)
+    return Detections(corners=found, duplicates=tuple(sorted(duplicates)), unrefined=unrefined)
 
 
-def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total least-squares line (point, unit normal) through (M, 2) points, one outlier pass."""
+# ----------------------------------------------------------------------------------------
+# Edge refinement
+
+UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+"""The black square in tag coordinates, corners in the order of the detector's corners."""
+
+
+def square_homography(corners: np.ndarray) -> np.ndarray:
+    """The 3x3 homography mapping :data:`UNIT_SQUARE` to the (4, 2) image corners.
+
+    Raises:
+        DegenerateGeometryError: three corners on a line.
+    """
+    A = np.zeros((8, 8))
+    b = np.zeros(8)
+    for k, ((x, y), (u, v)) in enumerate(zip(UNIT_SQUARE, np.asarray(corners, float), strict=True)):
+        A[2 * k] = [x, y, 1, 0, 0, 0, -u * x, -u * y]
+        A[2 * k + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
+        b[2 * k], b[2 * k + 1] = u, v
+    if np.linalg.cond(A) > 1e12:
+        raise DegenerateGeometryError("tag corners are degenerate (three on a line)")
+    h = np.linalg.solve(A, b)
+    return np.append(h, 1.0).reshape(3, 3)
+
+
+def _map(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(..., 2) points mapped by a homography."""
+    w = xy @ H[:, :2].T + H[:, 2]
+    return np.asarray(w[..., :2] / w[..., 2:3])
+
+
+@dataclass(frozen=True)
+class EdgeFit:
+    """Corners from :func:`refine_by_edges`.
+
+    Attributes:
+        corners: (4, 2) refined corners, or the input corners when the refinement failed.
+        failure: why it failed, or None.
+    """
+
+    corners: np.ndarray
+    failure: str | None = None
+
+
+def _side_points(image: np.ndarray, H: np.ndarray, side: int) -> tuple[np.ndarray, float]:
+    """Sub-pixel points of one side's black-to-white edge, and the local cell size (px).
+
+    Each profile runs across the side along the image of the tag's own normal direction
+    (through the homography), half a cell inward and half a cell outward, so its length
+    follows the adjacent sides: under foreshortening it stays within the black border and
+    the white quiet zone. The black and white levels are read at the centres of the border
+    cell and of the quiet-zone cell (a running median along the side). Along each profile
+    the edge position from the inner end is ``e = R (1 - integral of (I - black) /
+    (white - black))``: exact for an ideal step seen through any symmetric blur (the tails
+    cut off at both ends cancel), and robust to noise (no thresholding, no derivatives).
+    """
+    from scipy.ndimage import map_coordinates, median_filter
+
+    a, b = UNIT_SQUARE[side], UNIT_SQUARE[(side + 1) % 4]
+    outward = 2.0 * ((a + b) / 2 - 0.5)
+    ends = _map(H, np.array([a, b]))
+    length = float(np.linalg.norm(ends[1] - ends[0]))
+    count = max(int(length * (EDGE_SPAN[1] - EDGE_SPAN[0])), 8)
+    t = np.linspace(EDGE_SPAN[0], EDGE_SPAN[1], count)
+    base = a[None, :] + t[:, None] * (b - a)[None, :]
+    cell = 1.0 / TAG_CELLS
+    on_edge = _map(H, base)
+    local = np.linalg.norm(_map(H, base + cell * outward) - on_edge, axis=1)
+    half = EDGE_PROFILE_CELLS * cell
+    inner = _map(H, base - half * outward)
+    outer = _map(H, base + half * outward)
+    span = float(np.max(np.linalg.norm(outer - inner, axis=1)))
+    rho = np.linspace(0.0, 1.0, max(int(np.ceil(span / 0.2)) + 1, 9))
+    pts = inner[:, None, :] + rho[None, :, None] * (outer - inner)[:, None, :]
+    levels = np.array([-0.65, -0.5, -0.35, 0.35, 0.5, 0.65]) * cell
+    lpts = _map(H, base[:, None, :] + levels[None, :, None] * outward[None, None, :])
+    every = np.concatenate([pts, lpts], axis=1)
+    values = map_coordinates(
+        image, [every[..., 1].ravel(), every[..., 0].ravel()], order=1, mode="nearest"
+    ).reshape(len(t), -1)
+    prof, lv = values[:, : len(rho)], values[:, len(rho) :]
+    width = min(5, len(t))
+    black = median_filter(lv[:, :3].mean(axis=1), size=width, mode="nearest")
+    white = median_filter(lv[:, 3:].mean(axis=1), size=width, mode="nearest")
+    contrast = white - black
+    inside = (every[..., 0] >= 0) & (every[..., 0] <= image.shape[1] - 1)
+    inside &= (every[..., 1] >= 0) & (every[..., 1] <= image.shape[0] - 1)
+    ok = (contrast > 0.25 * max(float(np.median(contrast)), 1e-9)) & inside.all(axis=1)
+    ok &= contrast > 0
+    frac = (prof - black[:, None]) / np.where(ok, contrast, 1.0)[:, None]
+    area = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * (rho[1] - rho[0]) / 2
+    where = 1.0 - area
+    ok &= (where > EDGE_PROFILE_MARGIN) & (where < 1.0 - EDGE_PROFILE_MARGIN)
+    points = inner + where[:, None] * (outer - inner)
+    return np.asarray(points[ok]), float(np.median(local))
+
+
+def _fit_blurred_step(
+    image: np.ndarray, H: np.ndarray, side: int, reach: tuple[float, float] = (0.4, 0.6)
+) -> np.ndarray | None:
+    """Edge points of one side refined by fitting a blurred step to all its profiles at once.
+
+    Model along each profile (signed distance ``s`` in px across the side, outward):
+    ``I = black + contrast * Phi((s - e_j) / sigma)``, with ``e_j`` on a straight line along
+    the side and ``black``, ``contrast``, ``sigma`` shared by the side. The profiles reach
+    ``reach`` cells inward and outward (by default :data:`STEP_FIT_CELLS`: 0.4 cell inward,
+    short of the data bits' blur, and 0.6 cell outward). This removes the
+    bias the levels read at the cell centres leave on small or foreshortened cells.
+    """
+    from scipy.ndimage import map_coordinates
+    from scipy.optimize import least_squares
+    from scipy.special import ndtr
+
+    a, b = UNIT_SQUARE[side], UNIT_SQUARE[(side + 1) % 4]
+    outward = 2.0 * ((a + b) / 2 - 0.5)
+    cell = 1.0 / TAG_CELLS
+    ends = _map(H, np.array([a, b]))
+    count = max(int(np.linalg.norm(ends[1] - ends[0]) * (EDGE_SPAN[1] - EDGE_SPAN[0])), 8)
+    t = np.linspace(EDGE_SPAN[0], EDGE_SPAN[1], count)
+    base = a[None, :] + t[:, None] * (b - a)[None, :]
+    on_edge = _map(H, base)
+    inner = _map(H, base - reach[0] * cell * outward)
+    outer = _map(H, base + reach[1] * cell * outward)
+    direction = outer - inner
+    length = np.linalg.norm(direction, axis=1)
+    direction = direction / length[:, None]
+    s_in = np.einsum("ij,ij->i", inner - on_edge, direction)
+    n = max(int(np.ceil(float(length.max()) / 0.2)) + 1, 7)
+    rho = np.linspace(0.0, 1.0, n)
+    s = s_in[:, None] + rho[None, :] * length[:, None]
+    pts = on_edge[:, None, :] + s[:, :, None] * direction[:, None, :]
+    inside = (pts[..., 0] >= 0) & (pts[..., 0] <= image.shape[1] - 1)
+    inside &= (pts[..., 1] >= 0) & (pts[..., 1] <= image.shape[0] - 1)
+    keep = inside.all(axis=1)
+    if keep.sum() < 6:
+        return None
+    s, pts, on_edge, direction, tc = s[keep], pts[keep], on_edge[keep], direction[keep], t[keep]
+    values = map_coordinates(
+        image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest"
+    ).reshape(s.shape)
+    lo, hi = float(np.percentile(values, 5)), float(np.percentile(values, 95))
+    x = tc - 0.5
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        e = p[0] + p[1] * x
+        model = p[2] + p[3] * ndtr((s - e[:, None]) / p[4])
+        return np.asarray((model - values).ravel())
+
+    def jacobian(p: np.ndarray) -> np.ndarray:
+        z = (s - (p[0] + p[1] * x)[:, None]) / p[4]
+        slope = p[3] * np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi) / p[4]
+        J = np.empty((z.size, 5))
+        J[:, 0] = -slope.ravel()
+        J[:, 1] = -(slope * x[:, None]).ravel()
+        J[:, 2] = 1.0
+        J[:, 3] = ndtr(z).ravel()
+        J[:, 4] = -(slope * z).ravel()
+        return J
+
+    start = np.array([0.0, 0.0, lo, max(hi - lo, 1.0), 0.8])
+    lower = [-np.inf, -np.inf, -np.inf, 1e-3, 0.2]
+    upper = [np.inf, np.inf, np.inf, np.inf, 5.0]
+    fit = least_squares(residuals, start, jac=jacobian, bounds=(lower, upper), x_scale="jac")
+    if not fit.success or fit.x[3] < 0.25 * max(hi - lo, 1.0):
+        return None
+    e = fit.x[0] + fit.x[1] * x
+    if np.any(e <= s[:, 0]) or np.any(e >= s[:, -1]):
+        return None  # the step is not inside the profiles: not this side's edge
+    # With the fitted plateau levels, the area rule over a profile centred on the fitted
+    # edge is exact for any symmetric blur (pixel box filter included), unlike the model.
+    half = np.minimum(e - s[:, 0], s[:, -1] - e)
+    u = e[:, None] + half[:, None] * np.linspace(-1.0, 1.0, n)[None, :]
+    upts = on_edge[:, None, :] + u[:, :, None] * direction[:, None, :]
+    prof = map_coordinates(
+        image, [upts[..., 1].ravel(), upts[..., 0].ravel()], order=1, mode="nearest"
+    ).reshape(u.shape)
+    frac = (prof - fit.x[2]) / fit.x[3]
+    area = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * (u[:, 1] - u[:, 0]) / 2
+    edge = u[:, -1] - area
+    return np.asarray(on_edge + edge[:, None] * direction)
+
+
+def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Total least-squares line (point, unit normal, RMS residual) through (M, 2) points.
+
+    Two passes; the second drops points beyond 4 robust standard deviations.
+    """
     keep = np.ones(len(points), dtype=bool)
+    centre = points.mean(axis=0)
+    normal = np.array([0.0, 1.0])
     for _ in range(2):
         centre = points[keep].mean(axis=0)
         _, _, Vt = np.linalg.svd(points[keep] - centre)
         normal = Vt[1]
         resid = np.abs((points - centre) @ normal)
         mad = float(np.median(resid[keep])) + 1e-9
-        keep = resid <= max(4.0 * 1.4826 * mad, 1e-6)
-        if keep.sum() < 3:
+        new = resid <= max(4.0 * 1.4826 * mad, 1e-6)
+        if new.sum() < 3:
             break
-    return centre, normal
+        keep = new
+    rms = float(np.sqrt(np.mean(((points[keep] - centre) @ normal) ** 2)))
+    return centre, normal, rms
 
 
-def _edge_points(
-    image: np.ndarray, a: np.ndarray, b: np.ndarray, outward: np.ndarray, half: float
-) -> np.ndarray:
-    """Sub-pixel points of the black-to-white edge near the segment a-b.
-
-    Along each profile across the edge (black inside, white outside), the edge offset is
-    ``e = L - integral of (I - black) / (white - black)``: exact for an ideal step seen
-    through any symmetric blur, and robust to noise (no thresholding, no derivatives).
-    """
-    from scipy.ndimage import map_coordinates
-
-    length = float(np.linalg.norm(b - a))
-    count = max(int(length * (EDGE_SPAN[1] - EDGE_SPAN[0])), 4)
-    t = np.linspace(EDGE_SPAN[0], EDGE_SPAN[1], count)
-    s = np.linspace(-half, half, 2 * int(np.ceil(half / 0.25)) + 1)
-    step = float(s[1] - s[0])
-    base = a[None, :] + t[:, None] * (b - a)[None, :]
-    pts = base[:, None, :] + s[None, :, None] * outward[None, None, :]
-    prof = map_coordinates(
-        image, [pts[..., 1].ravel(), pts[..., 0].ravel()], order=1, mode="nearest"
-    )
-    prof = prof.reshape(len(t), len(s))
-    k = max(len(s) // 5, 2)
-    black = prof[:, :k].mean(axis=1)
-    white = prof[:, -k:].mean(axis=1)
-    contrast = white - black
-    ok = contrast > 0.25 * max(float(np.median(contrast)), 1e-9)
-    frac = (prof - black[:, None]) / np.where(ok, contrast, 1.0)[:, None]
-    area = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * step / 2  # trapezoid over [-L, L]
-    offset = half - area
-    return np.asarray((base + offset[:, None] * outward[None, :])[ok])
-
-
-def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 2) -> np.ndarray:
+def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 3) -> EdgeFit:
     """Corners of the black square refined as intersections of lines fitted to its sides.
 
     The sides are straight in the image (a homography maps lines to lines), so a line fit
-    over many sub-pixel edge points is far more accurate than a corner detector.
+    over many sub-pixel edge points is far more accurate than a corner detector. Each pass
+    samples the sides through the homography of the previous pass's corners.
 
     Args:
         grey: (H, W) image.
         corners: (4, 2) initial corners, good to about half a pixel.
-        iterations: sampling passes, each centred on the previous lines.
+        iterations: sampling passes.
 
     Returns:
-        (4, 2) refined corners; the input when a side cannot be measured.
+        The refined corners, or the input corners with the reason the refinement failed
+        (too few edge points on a side, a side that is not straight, corners that moved
+        too far, degenerate lines).
     """
     image = np.asarray(grey, dtype=float)
-    quad = np.asarray(corners, dtype=float).copy()
-    for _ in range(iterations):
-        centre = quad.mean(axis=0)
+    start = np.asarray(corners, dtype=float)
+    quad = start.copy()
+    for final in [False] * (iterations - 1) + [True]:
+        try:
+            H = square_homography(quad)
+        except DegenerateGeometryError:
+            return EdgeFit(start, "degenerate corners")
         lines = []
-        for i in range(4):
-            a, b = quad[i], quad[(i + 1) % 4]
-            d = (b - a) / np.linalg.norm(b - a)
-            outward = np.array([d[1], -d[0]])
-            if outward @ ((a + b) / 2 - centre) < 0:
-                outward = -outward
-            cell = float(np.linalg.norm(b - a)) / 8.0
-            points = _edge_points(image, a, b, outward, max(EDGE_PROFILE_CELLS * cell, 1.5))
-            if len(points) < 4:
-                return np.asarray(corners, dtype=float)
-            point, normal = _fit_line(points)
+        cell = np.inf
+        for side in range(4):
+            sampled, side_cell = _side_points(image, H, side)
+            points: np.ndarray | None = sampled
+            cell = min(cell, side_cell)
+            if final and side_cell < STEP_FIT_BELOW_PX:
+                points = _fit_blurred_step(image, H, side, STEP_FIT_CELLS)
+            elif len(sampled) < 6:  # the sampled band missed the edge: a wider step fit
+                points = _fit_blurred_step(image, H, side, (0.9, 0.9))
+            if points is None or len(points) < 6:
+                return EdgeFit(start, f"side {side}: no edge found across it")
+            point, normal, rms = _fit_line(points)
+            if final and rms > max(EDGE_MAX_RMS_CELLS * side_cell, 0.3):
+                return EdgeFit(start, f"side {side} is not a straight edge (rms {rms:.2f} px)")
             lines.append(np.array([normal[0], normal[1], -normal @ point]))
         new = np.empty((4, 2))
         for i in range(4):
             p = np.cross(lines[i - 1], lines[i])
             if abs(p[2]) < 1e-12:
-                return np.asarray(corners, dtype=float)
+                return EdgeFit(start, "adjacent sides are parallel")
             new[i] = p[:2] / p[2]
-        if np.abs(new - quad).max() > 3.0:  # a side locked on to something else
-            return np.asarray(corners, dtype=float)
+        shift = float(np.linalg.norm(new - start, axis=1).max())
+        if shift > max(EDGE_MAX_SHIFT_CELLS * cell, 1.5):
+            return EdgeFit(start, f"a corner moved {shift:.1f} px from the detector's")
         quad = new
-    return quad
+    return EdgeFit(quad)
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ named relative to the JSON file.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from contextlib import suppress
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
 
@@ -49,6 +50,29 @@ class CameraRecord(Model):
     frame_id: str | None = None
 
 
+class StillSegmentRecord(Model):
+    """The still segment of a continuous recording that a role's frames come from."""
+
+    start_s: FiniteFloat = Field(description="time of its first frame from the bag's start, s")
+    end_s: FiniteFloat = Field(description="time of its last frame, s")
+    frame_count: Annotated[int, Field(ge=1)]
+    first_index: Annotated[int, Field(ge=0)] = Field(description="0-based message index")
+    frames: list[str] = Field(
+        description="every frame's image file, relative to the capture file, in time order "
+        "(the first is the image's ``file``); extract averages them"
+    )
+
+    @field_validator("frames")
+    @classmethod
+    def _relative_frames(cls, frames: list[str]) -> list[str]:
+        for file in frames:
+            path = PurePosixPath(file)
+            if not file or path.is_absolute() or ".." in path.parts:
+                msg = f"must be paths inside the capture's directory, got {file!r}"
+                raise ValueError(msg)
+        return frames
+
+
 class CapturedImage(Model):
     """One learning image."""
 
@@ -70,6 +94,13 @@ class CapturedImage(Model):
     joints: list[FiniteFloat] | None = Field(
         default=None, description="simulated robot joints, rad"
     )
+    segment: StillSegmentRecord | None = Field(
+        default=None, description="capture --still: the still segment of this role"
+    )
+
+    def frame_files(self) -> list[str]:
+        """The image files of this role: every frame of its segment, else ``file`` alone."""
+        return list(self.segment.frames) if self.segment is not None else [self.file]
 
     @field_validator("file")
     @classmethod
@@ -167,34 +198,93 @@ def write_capture(directory: Path, capture: Capture, files: Mapping[str, bytes])
     return target
 
 
+class CaptureWriter:
+    """Writes image files one at a time (bounded memory), then ``capture.json``; all or none.
+
+    Use as a context manager: on any exception (or without :meth:`commit`), every file it
+    wrote is removed again.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        """Write into ``directory`` (created)."""
+        self.directory = directory
+        self.written: list[Path] = []
+        self.target: Path | None = None
+
+    def __enter__(self) -> CaptureWriter:
+        """Start writing."""
+        return self
+
+    def add(self, name: str, data: bytes) -> None:
+        """Write one file (relative name) atomically.
+
+        Raises:
+            StageError: it cannot be written.
+        """
+        path = self.directory / name
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(data)
+        except OSError as err:
+            raise StageError(f"cannot write {name}: {err.strerror}", self.directory) from None
+        self.written.append(path)
+
+    def commit(self, capture: Capture) -> Path:
+        """Write ``capture.json`` last; the capture is complete."""
+        target = self.directory / CAPTURE_NAME
+        try:
+            write_model(target, capture)
+        except OSError as err:
+            raise StageError(f"cannot write: {err.strerror}", self.directory) from None
+        self.target = target
+        return target
+
+    def __exit__(self, *exc: object) -> None:
+        """Remove what was written unless committed."""
+        if self.target is None:
+            for path in reversed(self.written):
+                path.unlink(missing_ok=True)
+                with suppress(OSError):
+                    if path.parent != self.directory:
+                        path.parent.rmdir()
+
+
 def read_capture(path: Path) -> Capture:
     """Read and validate a capture file."""
     return read_model(path, Capture)
 
 
-def load_image(capture_path: Path, role: Role | str, entry: CapturedImage) -> np.ndarray:
+def load_image(
+    capture_path: Path, role: Role | str, entry: CapturedImage, file: str | None = None
+) -> np.ndarray:
     """The 8-bit image of one entry (grey or BGR), checked against the recorded size.
+
+    Args:
+        capture_path: the capture file.
+        role: the entry's role (for messages).
+        entry: the entry.
+        file: one of the entry's segment frames instead of its ``file``.
 
     Raises:
         InputError: the file is missing, unreadable, or not the size the capture says.
     """
     import cv2
 
-    path = capture_path.parent / entry.file
+    name = entry.file if file is None else file
+    path = capture_path.parent / name
     if not path.is_file():
-        raise InputError(f"images.{role}: image file {entry.file} not found", capture_path)
+        raise InputError(f"images.{role}: image file {name} not found", capture_path)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise InputError(f"images.{role}: cannot decode image file {entry.file}", capture_path)
+        raise InputError(f"images.{role}: cannot decode image file {name}", capture_path)
     if image.dtype != np.uint8:
         raise InputError(
-            f"images.{role}: {entry.file} is not an 8-bit image ({image.dtype})", capture_path
+            f"images.{role}: {name} is not an 8-bit image ({image.dtype})", capture_path
         )
     h, w = image.shape[:2]
     if (w, h) != (entry.width, entry.height):
-        msg = (
-            f"images.{role}: {entry.file} is {w}x{h}, the capture says {entry.width}x{entry.height}"
-        )
+        msg = f"images.{role}: {name} is {w}x{h}, the capture says {entry.width}x{entry.height}"
         raise InputError(msg, capture_path)
     return np.asarray(image)
 

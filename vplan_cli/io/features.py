@@ -33,6 +33,15 @@ class ImageFeatures(Model):
     """The points of one image; their order is not significant."""
 
     points: list[ImagePoint]
+    unrefined: list[Annotated[int, Field(ge=0)]] = Field(
+        default_factory=list,
+        description="ids whose sub-pixel refinement failed in this image (vplan extract): "
+        "their points come from the detector's own corners, less accurate",
+    )
+    frames: Annotated[int, Field(ge=1)] | None = Field(
+        default=None,
+        description="frames of a still segment the points are the mean of (capture --still)",
+    )
 
     @field_validator("points")
     @classmethod

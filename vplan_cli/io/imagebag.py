@@ -9,18 +9,39 @@ rgb8) or ``sensor_msgs/msg/CompressedImage`` (png, jpeg) on the image topic, and
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from contextlib import suppress
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from vplan_cli.errors import InputError, StageError
+from vplan_cli.errors import InputError, StageError, about
+from vplan_cli.io.bags import BagStorage as BagStorage
+from vplan_cli.io.bags import (
+    bag_error,
+    connections_of,
+    header,
+    missing_topic,
+    one_line,
+    open_reader,
+    open_writer,
+    read_failures,
+    ros2_type_name,
+    stored_as,
+    topic_listing,
+    topic_types,
+    write_failures,
+    writing_typestore,
+    wrong_type,
+)
 from vplan_cli.io.files import atomic_path
 
-BagStorage = Literal["ros1", "mcap", "sqlite3"]
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+    from rosbags.interfaces import Connection
+
+
 ImageMsgType = Literal["sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"]
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -163,21 +184,6 @@ def storage_for(path: Path, storage: str | None = None) -> BagStorage:
     raise InputError(f"expected mcap or sqlite3, got {storage!r}", "--bag-storage")
 
 
-def _typestore(storage: BagStorage) -> Any:
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS1_NOETIC if storage == "ros1" else Stores.ROS2_HUMBLE)
-
-
-def _header(ts: Any, storage: BagStorage, stamp_ns: int, frame_id: str, seq: int) -> Any:
-    Header = ts.types["std_msgs/msg/Header"]
-    Time = ts.types["builtin_interfaces/msg/Time"]
-    stamp = Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
-    if storage == "ros1":
-        return Header(seq=seq, stamp=stamp, frame_id=frame_id)
-    return Header(stamp=stamp, frame_id=frame_id)
-
-
 def _image_msg(ts: Any, header: Any, image: np.ndarray, colour_encoding: str) -> Any:
     colour = image.ndim == 3
     h, w = image.shape[:2]
@@ -235,7 +241,7 @@ def _info_msg(ts: Any, storage: BagStorage, header: Any, frame: Frame) -> Any:
 
 def write_image_bag(
     path: Path,
-    frames: Sequence[Frame],
+    frames: Iterable[Frame],
     storage: BagStorage,
     *,
     image_topic: str = IMAGE_TOPIC,
@@ -248,19 +254,10 @@ def write_image_bag(
     Raises:
         StageError: the bag cannot be written.
     """
-    from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin
-    from rosbags.rosbag2 import Writer as Writer2
-
-    ts = _typestore(storage)
+    ts = writing_typestore(storage)
     try:
         with atomic_path(path) as tmp:
-            writer: Any
-            if storage == "ros1":
-                writer = Writer1(tmp)
-            else:
-                plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-                writer = Writer2(tmp, version=9, storage_plugin=plugin)
+            writer = open_writer(tmp, storage)
             serialize = ts.serialize_ros1 if storage == "ros1" else ts.serialize_cdr
             with writer:
                 image_conn = writer.add_connection(image_topic, IMAGE, typestore=ts)
@@ -275,31 +272,26 @@ def write_image_bag(
                     else None
                 )
                 for seq, frame in enumerate(frames):
-                    header = _header(ts, storage, frame.stamp_ns, frame.frame_id, seq)
+                    head = header(ts, storage, frame.stamp_ns, frame.frame_id, seq)
                     if info_conn is not None:
-                        info = _info_msg(ts, storage, header, frame)
+                        info = _info_msg(ts, storage, head, frame)
                         writer.write(info_conn, frame.stamp_ns, serialize(info, CAMERA_INFO))
                     writer.write(
                         image_conn,
                         frame.stamp_ns,
-                        serialize(
-                            _image_msg(ts, header, frame.image, frame.colour_encoding), IMAGE
-                        ),
+                        serialize(_image_msg(ts, head, frame.image, frame.colour_encoding), IMAGE),
                     )
                     if comp_conn is not None:
-                        msg = _compressed_msg(ts, header, frame.image, compressed_format)
+                        msg = _compressed_msg(ts, head, frame.image, compressed_format)
                         writer.write(comp_conn, frame.stamp_ns, serialize(msg, COMPRESSED))
     except OSError as err:
         raise StageError(f"cannot write bag: {err.strerror or err}", path) from None
+    except write_failures() as err:
+        raise StageError(f"cannot write bag: {one_line(err)}", path) from None
 
 
 # ----------------------------------------------------------------------------------------
 # Reading
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split()) or type(err).__name__
-    return text if len(text) <= 200 else text[:197] + "..."
 
 
 def _stamp_ns(msg: Any) -> int:
@@ -369,11 +361,65 @@ def camera_info_record(msg: Any) -> CameraInfoRecord:
     )
 
 
-def _topic_list(connections: Sequence[Any]) -> str:
-    seen: dict[str, str] = {}
-    for conn in connections:
-        seen.setdefault(conn.topic, conn.msgtype)
-    return ", ".join(f"{t} ({m})" for t, m in sorted(seen.items())) or "none"
+@dataclass(frozen=True)
+class TopicInfo:
+    """What a bag holds on an image topic (known once the bag is open)."""
+
+    storage: BagStorage
+    message_type: str
+    message_count: int
+    start_ns: int
+    end_ns: int
+
+
+@dataclass(frozen=True)
+class _Topics:
+    image: list[Connection]
+    info: list[Connection]
+    message_type: str
+
+
+def _image_topics(
+    reader: AnyReader, path: Path, topic: str, camera_info_topic: str | None
+) -> _Topics:
+    """The image topic's and the camera-info topic's connections, their types checked."""
+    conns = connections_of(reader, topic)
+    if not conns:
+        raise missing_topic(path, [topic], topic_listing(reader.connections), "--topic")
+    msgtype = ros2_type_name(conns[0].msgtype)
+    if msgtype not in (IMAGE, COMPRESSED):
+        raise wrong_type(path, topic, conns[0].msgtype, (IMAGE, COMPRESSED), "--topic")
+    info: list[Connection] = []
+    if camera_info_topic is not None:
+        info = connections_of(reader, camera_info_topic)
+        if not info:
+            have = topic_listing(reader.connections)
+            raise missing_topic(path, [camera_info_topic], have, "--camera-info")
+        if ros2_type_name(info[0].msgtype) != CAMERA_INFO:
+            raise wrong_type(
+                path, camera_info_topic, info[0].msgtype, (CAMERA_INFO,), "--camera-info"
+            )
+    return _Topics(conns, info, msgtype)
+
+
+def _decode(
+    reader: AnyReader, path: Path, raw: bytes, msgtype: str, where: str
+) -> tuple[Any, np.ndarray, bytes | None, str]:
+    """Deserialize and decode one image message (errors start with the bag's path)."""
+    try:
+        msg = reader.deserialize(raw, msgtype)
+    except read_failures() as err:
+        raise bag_error(path, f"{where}: cannot deserialize", err) from None
+    with about(path):
+        image, encoded, encoding = decode_image(msg, msgtype, where)
+    return msg, image, encoded, encoding
+
+
+def _camera(reader: AnyReader, path: Path, topic: str | None, raw: bytes) -> CameraInfoRecord:
+    try:
+        return camera_info_record(reader.deserialize(raw, CAMERA_INFO))
+    except read_failures() as err:
+        raise bag_error(path, f"{topic}: cannot deserialize", err) from None
 
 
 def read_bag_frames(
@@ -395,42 +441,15 @@ def read_bag_frames(
 
     Raises:
         InputError: a missing or unreadable bag, a missing topic (the message lists the
-            topics there are), a wrong message type, an index out of range, bad image data.
+            topics there are), a wrong message type, an index out of range, bad image data;
+            every message starts with the bag's path.
     """
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    if not path.exists():
-        raise InputError("no such file or directory", path)
-    storage: BagStorage = (
-        "ros1" if path.suffix == ".bag" else "sqlite3" if _is_sqlite(path) else "mcap"
-    )
-    try:
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
-        reader.open()
-    except (InputError, KeyboardInterrupt):
-        raise
-    except Exception as err:  # rosbags raises many kinds on a corrupt bag
-        raise InputError(f"cannot read bag: {_one_line(err)}", path) from None
-    try:
-        return _read(reader, path, storage, topic, specs, camera_info_topic, progress)
-    except InputError:
-        raise
-    except Exception as err:
-        raise InputError(f"cannot read bag: {_one_line(err)}", path) from None
-    finally:
-        with suppress(Exception):  # closing a half-read corrupt bag must not mask the error
-            reader.close()
-
-
-def _is_sqlite(path: Path) -> bool:
-    if path.suffix == ".db3":
-        return True
-    return path.is_dir() and any(path.glob("*.db3"))
+    with open_reader(path) as reader:
+        return _read(reader, path, stored_as(path), topic, specs, camera_info_topic, progress)
 
 
 def _read(
-    reader: Any,
+    reader: AnyReader,
     path: Path,
     storage: BagStorage,
     topic: str,
@@ -438,44 +457,26 @@ def _read(
     camera_info_topic: str | None,
     progress: Progress | None,
 ) -> BagRead:
-    conns = [c for c in reader.connections if c.topic == topic]
-    topics = {c.topic: c.msgtype for c in reader.connections}
-    if not conns:
-        raise InputError(
-            f"no topic {topic!r} in {path.name}; it has: {_topic_list(reader.connections)}",
-            "--topic",
-        )
-    msgtype = conns[0].msgtype
-    if msgtype not in (IMAGE, COMPRESSED):
-        raise InputError(f"{topic!r} holds {msgtype}, not {IMAGE} or {COMPRESSED}", "--topic")
-    info_conns = []
-    if camera_info_topic is not None:
-        info_conns = [c for c in reader.connections if c.topic == camera_info_topic]
-        if not info_conns:
-            have = _topic_list(reader.connections)
-            msg = f"no topic {camera_info_topic!r} in {path.name}; it has: {have}"
-            raise InputError(msg, "--camera-info")
-        if info_conns[0].msgtype != CAMERA_INFO:
-            raise InputError(
-                f"{camera_info_topic!r} holds {info_conns[0].msgtype}, not {CAMERA_INFO}",
-                "--camera-info",
-            )
+    found = _image_topics(reader, path, topic, camera_info_topic)
+    conns, info_conns, msgtype = found.image, found.info, found.message_type
+    topics = dict(topic_types(reader))
     count = sum(int(c.msgcount) for c in conns)
     for role, spec in specs.items():
         if spec.index is not None and spec.index >= count:
             msg = (
-                f"{role}={spec.text}: index out of range, {topic!r} has {count} messages "
-                f"(0..{count - 1})"
+                f"--frame {role}={spec.text}: index out of range, {topic!r} has {count} "
+                f"messages (0..{count - 1})"
             )
-            raise InputError(msg, "--frame")
+            raise InputError(msg, path)
     start_ns = int(reader.start_time)
     end_ns = int(reader.end_time)
     for role, spec in specs.items():
         if spec.seconds is not None and start_ns + spec.seconds * 1e9 > end_ns + 1e9:
             msg = (
-                f"{role}={spec.text}: after the end of the bag ({(end_ns - start_ns) / 1e9:.3f} s)"
+                f"--frame {role}={spec.text}: after the end of the bag "
+                f"({(end_ns - start_ns) / 1e9:.3f} s)"
             )
-            raise InputError(msg, "--frame")
+            raise InputError(msg, path)
 
     picked: dict[str, tuple[int, int, bytes]] = {}
     best_dt: dict[str, float] = {}
@@ -496,29 +497,20 @@ def _read(
         if progress is not None:
             progress(done, total)
     infos: list[tuple[int, bytes]] = []
-    if info_conns:
-        for _, time_ns, raw in reader.messages(connections=info_conns):
-            infos.append((int(time_ns), bytes(raw)))
-            done += 1
-            if progress is not None:
-                progress(done, total)
+    for _, time_ns, raw in reader.messages(connections=info_conns) if info_conns else ():
+        infos.append((int(time_ns), bytes(raw)))
+        done += 1
+        if progress is not None:
+            progress(done, total)
     frames: dict[str, BagImage] = {}
     for role, (index, time_ns, raw) in picked.items():
-        where = f"{topic} message {index}"
-        try:
-            msg = reader.deserialize(raw, msgtype)
-        except Exception as err:
-            raise InputError(f"{where}: cannot deserialize: {_one_line(err)}", path) from None
-        image, encoded, encoding = decode_image(msg, msgtype, where)
+        msg, image, encoded, encoding = _decode(
+            reader, path, raw, msgtype, f"{topic} message {index}"
+        )
         camera = None
         if infos:
             _, info_raw = min(infos, key=lambda item: abs(item[0] - time_ns))
-            try:
-                camera = camera_info_record(reader.deserialize(info_raw, CAMERA_INFO))
-            except Exception as err:
-                raise InputError(
-                    f"{camera_info_topic}: cannot deserialize: {_one_line(err)}", path
-                ) from None
+            camera = _camera(reader, path, camera_info_topic, info_raw)
         frames[role] = BagImage(
             image=image,
             encoded=encoded,
@@ -532,3 +524,61 @@ def _read(
     return BagRead(
         frames=frames, storage=storage, message_type=msgtype, message_count=count, topics=topics
     )
+
+
+# ----------------------------------------------------------------------------------------
+# Streaming
+
+
+def stream_bag_images(
+    path: Path,
+    topic: str,
+    camera_info_topic: str | None = None,
+    wanted: Callable[[int], bool] | None = None,
+    progress: Progress | None = None,
+) -> Iterator[TopicInfo | BagImage]:
+    """Every frame of an image topic in log order, decoded one at a time (bounded memory).
+
+    The first item is the topic's :class:`TopicInfo`; then one :class:`BagImage` per message
+    for which ``wanted(index)`` is true (every message when ``wanted`` is None). The
+    camera-info topic, when given, is read first (its messages are small) and each frame
+    gets the CameraInfo nearest in time.
+
+    Raises:
+        InputError: as :func:`read_bag_frames`, every message starting with the bag's path.
+    """
+    with open_reader(path) as reader:
+        found = _image_topics(reader, path, topic, camera_info_topic)
+        infos = [
+            (int(t), bytes(raw))
+            for _, t, raw in (reader.messages(connections=found.info) if found.info else ())
+        ]
+        info_times = np.array([t for t, _ in infos], dtype=np.int64)
+        count = sum(int(c.msgcount) for c in found.image)
+        start_ns = int(reader.start_time)
+        yield TopicInfo(stored_as(path), found.message_type, count, start_ns, int(reader.end_time))
+        cached: tuple[int, CameraInfoRecord] | None = None
+        for index, (_, time_ns, raw) in enumerate(reader.messages(connections=found.image)):
+            if progress is not None:
+                progress(index + 1, count)
+            if wanted is not None and not wanted(index):
+                continue
+            msg, image, encoded, encoding = _decode(
+                reader, path, raw, found.message_type, f"{topic} message {index}"
+            )
+            camera = None
+            if infos:
+                k = int(np.argmin(np.abs(info_times - int(time_ns))))
+                if cached is None or cached[0] != k:
+                    cached = (k, _camera(reader, path, camera_info_topic, infos[k][1]))
+                camera = cached[1]
+            yield BagImage(
+                image=image,
+                encoded=encoded,
+                encoding=encoding,
+                index=index,
+                time_ns=int(time_ns),
+                bag_time_s=(int(time_ns) - start_ns) / 1e9,
+                stamp_ns=_stamp_ns(msg),
+                camera=camera,
+            )

@@ -23,12 +23,16 @@ import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from vplan_cli.errors import InputError, StageError
+from vplan_cli.io.bags import BagStorage, header, open_writer, write_failures, writing_typestore
 from vplan_cli.io.files import atomic_path
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Msg
 from vplan_cli.io.runlog_reader import (
     EE_POSE,
     ERROR_NORM,
@@ -80,10 +84,9 @@ class RunRecord:
     error_norm: np.ndarray
 
 
-def _typestore(kind: BagKind) -> Any:
-    from rosbags.typesys import Stores, get_typestore
-
-    return get_typestore(Stores.ROS1_NOETIC if kind == "ros1" else Stores.ROS2_HUMBLE)
+def _storage(kind: BagKind) -> BagStorage:
+    """The storage of a log kind: ROS1, or mcap for both ROS2 forms."""
+    return "ros1" if kind == "ros1" else "mcap"
 
 
 def _quaternions(poses: np.ndarray) -> np.ndarray:
@@ -134,14 +137,16 @@ def write_run_log(
                 shutil.rmtree(bagdir)
     except OSError as err:
         raise StageError(f"cannot write bag: {err}", path) from None
+    except write_failures() as err:
+        raise StageError(f"cannot write bag: {err}", path) from None
 
 
 def _write(
     path: Path, kind: BagKind, rec: RunRecord, progress: Callable[[int, int], None] | None
 ) -> None:
-    store = _typestore(kind)
+    storage = _storage(kind)
+    store = writing_typestore(storage)
     T = store.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     JointState, PoseStamped = T["sensor_msgs/msg/JointState"], T["geometry_msgs/msg/PoseStamped"]
     Pose, Point, Quat = (
         T["geometry_msgs/msg/Pose"],
@@ -164,23 +169,10 @@ def _write(
     quats = _quaternions(rec.poses)
     effort = np.zeros(0)
 
-    def header(ns: int, frame: str) -> Any:
-        stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-        return (
-            Header(seq=0, stamp=stamp, frame_id=frame)
-            if ros1
-            else Header(stamp=stamp, frame_id=frame)
-        )
+    def stamped(ns: int, frame: str) -> Msg:
+        return header(store, storage, ns, frame)
 
-    if ros1:
-        from rosbags.rosbag1 import Writer as Writer1
-
-        writer: Any = Writer1(path)
-    else:
-        from rosbags.rosbag2 import StoragePlugin
-        from rosbags.rosbag2 import Writer as Writer2
-
-        writer = Writer2(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer = open_writer(path, storage)
     with writer:
         conns = {
             topic: writer.add_connection(topic, msgtype, typestore=store)
@@ -194,7 +186,7 @@ def _write(
                 (
                     JOINT_STATES,
                     JointState(
-                        header=header(ns, ""),
+                        header=stamped(ns, ""),
                         name=rec.joint_names,
                         position=rec.q[k],
                         velocity=rec.dq[k],
@@ -204,7 +196,7 @@ def _write(
                 (
                     EE_POSE,
                     PoseStamped(
-                        header=header(ns, BASE_FRAME),
+                        header=stamped(ns, BASE_FRAME),
                         pose=Pose(
                             position=Point(x=float(p[0, 3]), y=float(p[1, 3]), z=float(p[2, 3])),
                             orientation=Quat(

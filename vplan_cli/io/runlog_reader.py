@@ -18,7 +18,6 @@ lazily, inside :func:`read_run_log`.
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from vplan_cli.errors import InputError
+from vplan_cli.io.bags import missing_topic, open_reader, wrong_type
 
 JOINT_STATES = "/vplan/joint_states"
 EE_POSE = "/vplan/ee_pose"
@@ -160,72 +160,32 @@ MessageSource = Callable[[list[str]], Iterator[tuple[str, int, Any]]]
 @contextmanager
 def _open_bag(path: Path) -> Iterator[tuple[dict[str, str | None], MessageSource]]:
     """Open any supported bag: its ``{topic: msgtype}`` and a message iterator."""
-    from rosbags.highlevel import AnyReader, AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
-    from rosbags.typesys import Stores, TypesysError, get_typestore
-
-    failures = (
-        AnyReaderError,
-        Reader1Error,
-        Reader2Error,
-        SerdeError,
-        TypesysError,
-        OSError,
-        ValueError,
-        KeyError,
-        IndexError,
-        AssertionError,
-        struct.error,
-        EOFError,
-    )
-    if not path.exists():
-        raise InputError("no such file or directory", path)
     if path.is_dir() and not (path / "metadata.yaml").is_file():
         raise InputError("not a ROS2 bag directory: it has no metadata.yaml", path)
     if path.is_file() and path.suffix not in (".bag", ".mcap", ".db3"):
         msg = "not a bag: expected a ROS1 *.bag, a ROS2 bag directory or a *.mcap file"
         raise InputError(msg, path)
-    store = Stores.ROS1_NOETIC if path.suffix == ".bag" and path.is_file() else Stores.ROS2_HUMBLE
-    try:
-        reader = AnyReader([path], default_typestore=get_typestore(store))
-        reader.open()
-    except failures as err:
-        raise InputError(f"cannot read bag: {_reason(err)}", path) from None
+    with open_reader(path) as reader:
 
-    def messages(wanted: list[str]) -> Iterator[tuple[str, int, Any]]:
-        conns = [c for c in reader.connections if c.topic in wanted]
-        if not conns:
-            return
-        try:
+        def messages(wanted: list[str]) -> Iterator[tuple[str, int, Any]]:
+            conns = [c for c in reader.connections if c.topic in wanted]
+            if not conns:
+                return
             for conn, stamp, raw in reader.messages(connections=conns):
                 yield conn.topic, stamp, reader.deserialize(raw, conn.msgtype)
-        except failures as err:
-            raise InputError(f"cannot read bag: {_reason(err)}", path) from None
 
-    try:
         yield {name: info.msgtype for name, info in reader.topics.items()}, messages
-    finally:
-        reader.close()
-
-
-def _reason(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return text or type(err).__name__
 
 
 def _check_topics(path: Path, available: dict[str, str | None], required: Collection[str]) -> None:
     listing = ", ".join(f"{name} ({typ})" for name, typ in sorted(available.items())) or "none"
     missing = [t for t in RUN_TOPICS if t in required and t not in available]
     if missing:
-        msg = f"no topic {', '.join(repr(t) for t in missing)} in bag; topics in bag: {listing}"
-        raise InputError(msg, path)
+        raise missing_topic(path, missing, listing)
     for topic in RUN_TOPICS:
         have = available.get(topic)
         if topic in available and have != RUN_TOPICS[topic] and topic in required:
-            msg = f"topic '{topic}' has type {have}, expected {RUN_TOPICS[topic]}"
-            raise InputError(msg, path)
+            raise wrong_type(path, topic, str(have), (RUN_TOPICS[topic],))
 
 
 def _series(rows: list[tuple[int, list[float]]], width: int) -> Series:

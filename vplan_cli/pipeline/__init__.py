@@ -6,6 +6,7 @@ printing (warnings go to a ``warn`` callback, by default a ``VplanWarning``)::
     simulate(scene, noise, seed)              -> Simulation(features, rendered)
     capture(bag, topic, frames, camera_info)  -> CapturedFrames(capture, files, read)
     extract(capture, images, refinement)      -> Extraction(features, dropped, missing)
+    capture_still(bag, topic, roles, out)     -> StillCapture(target, segments, info)
     reconstruct(features, center, refine)     -> Params
     plan(params, points)                      -> Trajectory
     plan_in_view(params, points, size, margin) -> KeptInView(trajectory, record)
@@ -18,8 +19,16 @@ Heavy modules (roboticstoolbox, OpenCV, rosbags) are imported only by the stages
 
 from __future__ import annotations
 
-from vplan_cli.pipeline.capturing import CapturedFrames, capture
-from vplan_cli.pipeline.extraction import Extraction, extract, load_images, tag_centres
+from vplan_cli.pipeline.capturing import CapturedFrames, capture, capture_still
+from vplan_cli.pipeline.extraction import (
+    Extraction,
+    RoleCentres,
+    extract,
+    load_frames,
+    load_images,
+    measure_roles,
+    tag_centres,
+)
 from vplan_cli.pipeline.planning import KeptInView, plan, plan_in_view
 from vplan_cli.pipeline.reconstruction import reconstruct
 from vplan_cli.pipeline.servoing import (
@@ -35,6 +44,8 @@ from vplan_cli.pipeline.simulation import (
     RenderedLearning,
     Simulation,
     learning_poses_of,
+    recording_frames,
+    recording_length,
     render_learning,
     simulate,
 )
@@ -45,17 +56,23 @@ __all__ = [
     "Extraction",
     "KeptInView",
     "RenderedLearning",
+    "RoleCentres",
     "ServoResult",
     "ServoSetup",
     "Simulation",
     "capture",
+    "capture_still",
     "controller_estimate",
     "extract",
     "learning_poses_of",
+    "load_frames",
     "load_images",
+    "measure_roles",
     "plan",
     "plan_in_view",
     "reconstruct",
+    "recording_frames",
+    "recording_length",
     "render_learning",
     "servo",
     "servo_setup",

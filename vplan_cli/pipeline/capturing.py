@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from vplan_cli.core.stills import MIN_STILL_S, STILL_TOLERANCE_PX
+
 if TYPE_CHECKING:
     from vplan_cli.io.capture import Capture
     from vplan_cli.io.imagebag import BagRead, FrameSpec, Progress
+    from vplan_cli.io.still_capture import StillCapture
 
 
 @dataclass(frozen=True)
@@ -100,3 +103,30 @@ def capture(
         camera_info_topic=camera_info,
     )
     return CapturedFrames(capture=capture_of(entries, source), files=files, read=read)
+
+
+def capture_still(
+    bag: Path,
+    topic: str,
+    roles: Sequence[str],
+    out: Path,
+    camera_info: str | None = None,
+    min_still_s: float = MIN_STILL_S,
+    tolerance_px: float = STILL_TOLERANCE_PX,
+    progress: Progress | None = None,
+) -> StillCapture:
+    """The learning images from a continuous recording: its still segments, by role.
+
+    Two streamed passes over the image topic (bounded memory): the still segments (tags
+    moving less than ``tolerance_px`` per frame for at least ``min_still_s``) are found,
+    assigned in time order to ``roles``, and every frame of each is written to
+    ``out/ROLE/INDEX.png|jpg`` with ``out/capture.json`` (all or nothing). ``extract``
+    then averages each segment.
+
+    Raises:
+        InputError: the number of segments differs from the roles (the message lists the
+            segments found); a missing or unreadable bag or topic; bad settings.
+    """
+    from vplan_cli.io.still_capture import capture_stills
+
+    return capture_stills(bag, topic, roles, out, camera_info, min_still_s, tolerance_px, progress)

@@ -6,7 +6,7 @@ features file keeps only the tags found in every image (the tag-id consensus).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -18,7 +18,7 @@ from vplan_cli.errors import InputError, Remedy, Warn, warner
 from vplan_cli.io.features import Features, ImageFeatures, Images, ImageSize
 
 if TYPE_CHECKING:
-    from vplan_cli.io.capture import Capture
+    from vplan_cli.io.capture import Capture, CapturedImage
 
 
 @dataclass(frozen=True)
@@ -52,28 +52,108 @@ def load_images(capture_file: Path, capture: Capture) -> dict[str, np.ndarray]:
     return {role: load_image(capture_file, role, e) for role, e in capture.roles().items()}
 
 
+def load_frames(capture_file: Path, capture: Capture) -> dict[str, list[np.ndarray]]:
+    """Every frame of every role: the frames of its still segment (``capture --still``), else
+    its one image.
+
+    Raises:
+        InputError: a missing or unreadable image, or one not the size the capture says.
+    """
+    from vplan_cli.io.capture import load_image
+
+    return {
+        role: [load_image(capture_file, role, e, file) for file in e.frame_files()]
+        for role, e in capture.roles().items()
+    }
+
+
+@dataclass(frozen=True)
+class RoleCentres:
+    """The tag centres of one role.
+
+    Attributes:
+        centres: id -> (2,) full-sensor pixel centre (the mean over a segment's frames).
+        unrefined: id -> why its sub-pixel refinement failed (in every frame of a segment):
+            its centre comes from the detector's own corners.
+        frames: frames measured.
+    """
+
+    centres: dict[int, np.ndarray]
+    unrefined: dict[int, str]
+    frames: int
+
+
+def role_centres(
+    role: str,
+    entry: CapturedImage,
+    frames: Sequence[np.ndarray],
+    refinement: Refinement = Refinement.edges,
+) -> RoleCentres:
+    """Detect the tags in every frame of one role and estimate each tag's centre.
+
+    A segment's centre of a tag is the mean over the frames where it was refined
+    (:func:`vplan_cli.core.stills.segment_estimate`): the noise shrinks as 1/sqrt(frames).
+
+    Raises:
+        InputError: a frame with a tag id seen twice; no tag at all.
+    """
+    from vplan_cli.core.detection import detect_tags, to_grey
+    from vplan_cli.core.stills import segment_estimate
+
+    offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
+    files = entry.frame_files()
+    per_frame: list[tuple[dict[int, np.ndarray], set[int]]] = []
+    reasons: dict[int, str] = {}
+    for k, image in enumerate(frames):
+        found = detect_tags(to_grey(image), refinement)
+        if found.duplicates:
+            dup = list(found.duplicates)
+            name = files[k] if k < len(files) else entry.file
+            raise InputError(f"images.{role} ({name}): tag ids {dup} detected more than once")
+        per_frame.append(
+            ({i: c + offset for i, c in found.centres().items()}, set(found.unrefined))
+        )
+        for i, why in found.unrefined.items():
+            reasons.setdefault(i, why)
+    if not any(c for c, _ in per_frame):
+        raise InputError(f"images.{role} ({entry.file}): no AprilTag 36h11 tag found")
+    if len(per_frame) == 1:
+        only, bad = per_frame[0]
+        return RoleCentres(only, {i: reasons[i] for i in sorted(bad)}, 1)
+    est = segment_estimate(per_frame)
+    unrefined = {i: reasons.get(i, "refinement failed") for i in est.unrefined}
+    return RoleCentres(est.centres, unrefined, len(per_frame))
+
+
+def measure_roles(
+    capture: Capture,
+    images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+    refinement: Refinement = Refinement.edges,
+) -> dict[str, RoleCentres]:
+    """The tag centres of every role (one image, or the frames of a still segment).
+
+    Raises:
+        InputError: an image without any tag, or with a tag id seen twice.
+    """
+    out = {}
+    for role, entry in capture.roles().items():
+        got = images[role]
+        frames = [got] if isinstance(got, np.ndarray) else list(got)
+        out[role] = role_centres(role, entry, frames, refinement)
+    return out
+
+
 def tag_centres(
-    capture: Capture, images: Mapping[str, np.ndarray], refinement: Refinement = Refinement.edges
+    capture: Capture,
+    images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
+    refinement: Refinement = Refinement.edges,
 ) -> dict[str, dict[int, np.ndarray]]:
     """id -> (2,) full-sensor pixel centre of every tag of every image, by role.
 
     Raises:
         InputError: an image without any tag, or with a tag id seen twice.
     """
-    from vplan_cli.core.detection import detect_tags, to_grey
-
-    centres: dict[str, dict[int, np.ndarray]] = {}
-    for role, entry in capture.roles().items():
-        found = detect_tags(to_grey(images[role]), refinement)
-        if found.duplicates:
-            dup = list(found.duplicates)
-            msg = f"images.{role} ({entry.file}): tag ids {dup} detected more than once"
-            raise InputError(msg)
-        if not found.corners:
-            raise InputError(f"images.{role} ({entry.file}): no AprilTag 36h11 tag found")
-        offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
-        centres[role] = {i: c + offset for i, c in found.centres().items()}
-    return centres
+    return {role: got.centres for role, got in measure_roles(capture, images, refinement).items()}
 
 
 def _sensor_size(capture: Capture) -> ImageSize | None:
@@ -84,7 +164,7 @@ def _sensor_size(capture: Capture) -> ImageSize | None:
 
 def extract(
     capture: Capture,
-    images: Mapping[str, np.ndarray],
+    images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     refinement: Refinement = Refinement.edges,
     allow_missing: bool = False,
     *,
@@ -94,7 +174,8 @@ def extract(
 
     Args:
         capture: the capture (its ROI offsets and file names).
-        images: the 8-bit image of every role of the capture (see :func:`load_images`).
+        images: the 8-bit image of every role of the capture (see :func:`load_images`), or
+            every frame of its still segment (see :func:`load_frames`): averaged.
         refinement: corner refinement of :func:`~vplan_cli.core.detection.detect_tags`.
         allow_missing: drop a tag missing from some image from every image (a warning)
             instead of failing.
@@ -104,7 +185,15 @@ def extract(
         InputError: an image without tags or with a duplicate id; a tag missing from some
             image (without ``allow_missing``); no tag found in every image.
     """
-    centres = tag_centres(capture, images, refinement)
+    measured = measure_roles(capture, images, refinement)
+    for role, got in measured.items():
+        if got.unrefined:
+            reasons = "; ".join(f"tag {i}: {why}" for i, why in sorted(got.unrefined.items()))
+            warner(warn)(
+                f"images.{role} ({capture.roles()[role].file}): refinement failed, detector "
+                f"corners kept and flagged in the features file (unrefined): {reasons}"
+            )
+    centres = {role: got.centres for role, got in measured.items()}
     every = set().union(*(set(c) for c in centres.values()))
     missing = {role: sorted(every - set(c)) for role, c in centres.items() if every - set(c)}
     dropped: list[int] = []
@@ -120,9 +209,15 @@ def extract(
     ids = np.array(sorted(every - {i for v in missing.values() for i in v}), dtype=int)
     if ids.size == 0:
         raise InputError("no tag is found in every image")
+    kept = set(ids.tolist())
     feature_images = Images(
         **{
-            r: ImageFeatures.from_arrays(ids, np.array([c[int(i)] for i in ids]))
+            r: ImageFeatures.from_arrays(ids, np.array([c[int(i)] for i in ids])).model_copy(
+                update={
+                    "unrefined": [i for i in sorted(measured[r].unrefined) if i in kept],
+                    "frames": measured[r].frames if measured[r].frames > 1 else None,
+                }
+            )
             for r, c in centres.items()
         }
     )

@@ -7,6 +7,7 @@ also rendered as 8-bit sensor images of its AprilTags, with the robot's joints a
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -259,3 +260,65 @@ def render_learning(
         K=K,
         warnings=tuple(found),
     )
+
+
+def recording_frames(
+    scene: Scene,
+    fps: float,
+    hold_s: float,
+    move_s: float,
+    seed: int = 0,
+    poses: dict[str, np.ndarray] | None = None,
+) -> Iterator[Frame]:
+    """A continuous recording of the learning poses, one bag frame at a time (bounded memory).
+
+    The robot holds each learning pose for ``hold_s`` and moves smoothly to the next in
+    ``move_s`` (:mod:`vplan_cli.core.recording`); every frame is rendered with its own sensor
+    noise (``default_rng([seed, 2])``). Stamps start at :data:`SIM_EPOCH_NS`.
+
+    Raises:
+        InputError: no markers or sensor size; ``fps``, ``hold_s``, ``move_s`` not positive.
+    """
+    from vplan_cli.core.recording import Timeline
+    from vplan_cli.core.recording import recording_frames as frames_of
+    from vplan_cli.core.rendering import render_tags, sensor_image, tag_models, tag_views
+    from vplan_cli.io.imagebag import Frame
+
+    if scene.markers is None:
+        raise InputError(f"scene {scene.name!r} has no markers: no images to record")
+    cam = scene.camera
+    if cam.width is None or cam.height is None:
+        raise InputError("camera.width and camera.height are needed to render the markers")
+    if poses is None:
+        poses = learning_poses_of(scene)
+    timeline = Timeline(tuple(poses), fps, hold_s, move_s)
+    markers = scene.markers
+    models = tag_models(
+        scene.feature_ids(), scene.model_points(), *scene.tag_axes(), markers.size_m
+    )
+    imaging = scene.imaging
+    K = np.asarray(cam.K, dtype=float)
+    bTc = cam.pose.matrix()
+    width, height = cam.width, cam.height
+    rng = np.random.default_rng([seed, 2])
+
+    def irradiance_at(bTe: np.ndarray) -> np.ndarray:
+        views = tag_views(K, bTc, bTe, models, markers.quiet_zone_cells)
+        background = imaging.background_grey if imaging else 128
+        return render_tags(width, height, views, background, imaging.supersample if imaging else 8)
+
+    def sensor(irradiance: np.ndarray) -> np.ndarray:
+        blur = imaging.blur_px if imaging else 0.0
+        return sensor_image(irradiance, blur, imaging.noise_grey if imaging else 0.0, rng)
+
+    for t, _, image in frames_of(timeline, poses, irradiance_at, sensor):
+        yield Frame(
+            image=image, stamp_ns=SIM_EPOCH_NS + round(t * 1e9), sensor_size=(width, height), K=K
+        )
+
+
+def recording_length(scene: Scene, fps: float, hold_s: float, move_s: float) -> int:
+    """Frames of :func:`recording_frames` (for a progress bar)."""
+    from vplan_cli.core.recording import Timeline
+
+    return Timeline(tuple(learning_poses_of(scene)), fps, hold_s, move_s).frame_count()

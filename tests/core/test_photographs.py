@@ -1,0 +1,167 @@
+"""Extraction on real photographs against the AprilTag 3 C library (tests/data/apriltag_photos).
+
+The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
+(pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
+default settings (``benchmarks/bench_markers.py --photos``): 103 of the 110 reference tags
+found, 70 of the 72 that are at least 20 px wide; centres within median 0.09 px, p90 0.52 px,
+max 1.06 px of AprilTag 3's; 11 tags flagged unrefined.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from functools import cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.core.detection import (
+    APRILTAG_REFINE_OFFSET,
+    TagQuad,
+    detect_tags,
+    diagonal_intersection,
+    find_tags,
+)
+from vplan_cli.core.geometry import transform
+from vplan_cli.core.rendering import (
+    TagModel,
+    apply_homography,
+    render_tags,
+    sensor_image,
+    tag_frame,
+    tag_views,
+)
+
+PHOTOS = Path(__file__).resolve().parents[1] / "data" / "apriltag_photos"
+
+
+@cache
+def _reference() -> dict[str, list[dict[str, object]]]:
+    return dict(json.loads((PHOTOS / "reference.json").read_text()))
+
+
+@cache
+def _found(name: str) -> tuple[TagQuad, ...]:
+    return tuple(find_tags(cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE)))
+
+
+def _matches() -> list[tuple[dict[str, object], TagQuad | None, float]]:
+    """Each reference tag with the detection of its id nearest to it (within 1/4 width)."""
+    rows: list[tuple[dict[str, object], TagQuad | None, float]] = []
+    for name, tags in _reference().items():
+        found = _found(name)
+        used: set[int] = set()
+        for tag in tags:
+            centre = np.asarray(tag["centre"], dtype=float)
+            best: tuple[float, int] | None = None
+            for k, quad in enumerate(found):
+                if quad.id != tag["id"] or k in used:
+                    continue
+                d = float(np.linalg.norm(diagonal_intersection(quad.corners) - centre))
+                if d < 0.25 * float(tag["width_px"]) and (best is None or d < best[0]):  # type: ignore[arg-type]
+                    best = (d, k)
+            if best is None:
+                rows.append((tag, None, math.inf))
+            else:
+                used.add(best[1])
+                rows.append((tag, found[best[1]], best[0]))
+    return rows
+
+
+def test_the_photographs_and_their_licences_are_there() -> None:
+    ref = _reference()
+    assert len(ref) == 24 and sum(map(len, ref.values())) == 110
+    for name in ref:
+        assert (PHOTOS / name).is_file()
+    readme = (PHOTOS / "README.md").read_text()
+    assert "bcf530b9ee566fcc3a6cf33ace96dda191589688" in readme
+    assert "1c21707aa7304121a2529a71f8e512f6542f35d0" in readme
+    assert (PHOTOS / "LICENSE-lib-dt-apriltags.md").is_file()
+    assert (PHOTOS / "LICENSE-apriltag.md").is_file()
+
+
+def test_recall_of_tags_at_least_20_px_wide() -> None:
+    rows = [(t, q) for t, q, _ in _matches() if float(t["width_px"]) >= 20]  # type: ignore[arg-type]
+    missed = [t for t, q in rows if q is None]
+    # The one known miss: dt_rotation_70's 72 px tag turned 70 degrees (OpenCV's quad
+    # detection); the other is a 30 px tag in a NASA photograph (measured, see module doc).
+    assert len(missed) <= 2, missed
+    assert len(rows) == 72 and len(rows) - len(missed) >= 70
+
+
+def test_centres_agree_with_apriltag3() -> None:
+    errors = np.array([d for _, q, d in _matches() if q is not None])
+    assert errors.size >= 103
+    assert np.median(errors) < 0.15
+    assert np.percentile(errors, 90) < 0.55
+    refined = np.array([d for _, q, d in _matches() if q is not None and q.failure is None])
+    assert refined.max() < 1.1  # measured 1.06 (dt_rotation_-70); the goal 0.8 is not met
+
+
+def test_failed_refinements_are_flagged_not_silent() -> None:
+    flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
+    assert flagged, "the photographs hold tags whose refinement fails; they must be flagged"
+    for quad in flagged:
+        assert isinstance(quad.failure, str) and quad.failure
+    name = next(n for n in _reference() if any(q.failure for q in _found(n)))
+    det = detect_tags(cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE))
+    assert det.unrefined or det.duplicates
+
+
+def test_reference_conversion_matches_apriltag3_on_a_render() -> None:
+    """AprilTag 3 reports the exact centre + 0.5 px: the reference's -0.5 is right.
+
+    Measured over 8 renders (0.7 px blur): mean offset (0.514, 0.517) px, each within 0.08.
+    """
+    from pupil_apriltags import Detector
+
+    K = np.array([[900.0, 0.0, 320.4], [0.0, 900.0, 239.6], [0.0, 0.0, 1.0]])
+    cam = transform(Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(), np.array([0, 0, 0.8]))
+    detector = Detector(families="tag36h11", quad_decimate=1.0, refine_edges=True)
+    offsets = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        centre = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), 0.0])
+        normal = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), 1.0])
+        tag = TagModel(id=7, eTt=tag_frame(centre, normal, [rng.uniform(-1, 1), 1, 0]), size_m=0.05)
+        views = tag_views(K, cam, np.eye(4), [tag])
+        image = sensor_image(render_tags(640, 480, views, 120.0), 0.7, 0.0, rng)
+        truth = apply_homography(views[0].H, np.array([[5.0, 5.0]]))[0]
+        (det,) = detector.detect(image)
+        offsets.append(np.asarray(det.center) - truth)
+    assert np.allclose(np.mean(offsets, axis=0), 0.5, atol=0.06), offsets
+
+
+@pytest.mark.parametrize("tilt_deg", [40, 55, 65])
+def test_centres_under_foreshortening(tilt_deg: int) -> None:
+    """Tags tilted away from the camera, 0.7 px blur, 2 grey levels of noise."""
+    K = np.array([[900.0, 0.0, 320.4], [0.0, 900.0, 239.6], [0.0, 0.0, 1.0]])
+    cam = transform(Rotation.from_rotvec([math.pi, 0, 0]).as_matrix(), np.array([0, 0, 0.8]))
+    errors, corrected = [], []
+    for seed in range(4):
+        rng = np.random.default_rng([seed, tilt_deg])
+        phi = rng.uniform(0, 2 * math.pi)
+        normal = Rotation.from_rotvec(
+            math.radians(tilt_deg) * np.array([math.cos(phi), math.sin(phi), 0])
+        ).apply([0, 0, 1.0])
+        centre = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0])
+        tag = TagModel(id=5, eTt=tag_frame(centre, normal, [rng.uniform(-1, 1), 1, 0]), size_m=0.04)
+        views = tag_views(K, cam, np.eye(4), [tag])
+        image = sensor_image(render_tags(640, 480, views, 120.0), 0.7, 2.0, rng)
+        truth = apply_homography(views[0].H, np.array([[5.0, 5.0]]))[0]
+        found = detect_tags(image)
+        assert 5 in found.corners and not found.unrefined
+        errors.append(float(np.linalg.norm(found.centres()[5] - truth)))
+        april = detect_tags(image, "apriltag")
+        if 5 in april.corners:
+            corrected.append(april.centres()[5] - truth)
+    # Measured (6 draws per tilt): max 0.009 px at 40, 0.042 px at 55, 0.035 px at 65 degrees.
+    assert max(errors) < 0.1
+    # OpenCV's apriltag refinement is +0.5 px off before the correction; after it, unbiased
+    # to within its own scatter (about 0.1 px RMS).
+    assert APRILTAG_REFINE_OFFSET == -0.5
+    assert np.abs(np.mean(corrected, axis=0)).max() < 0.2

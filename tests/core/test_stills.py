@@ -1,0 +1,107 @@
+"""Still segments of a continuous recording, the recording's timeline, multi-frame estimates."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from vplan_cli.core.geometry import transform
+from vplan_cli.core.recording import Timeline, interpolate_pose
+from vplan_cli.core.stills import StillTracker, segment_estimate
+from vplan_cli.errors import InputError
+
+
+@given(
+    fps=st.sampled_from([5.0, 10.0, 15.0]),
+    hold=st.floats(1.1, 2.0),
+    move=st.floats(0.6, 1.5),
+    roles=st.integers(3, 5),
+    seed=st.integers(0, 1000),
+)
+@settings(max_examples=20, deadline=None)
+def test_the_tracker_finds_every_hold_of_a_timeline(
+    fps: float, hold: float, move: float, roles: int, seed: int
+) -> None:
+    """Tag centres that follow a timeline (noise 0.03 px, as edge-refined centres at 3 grey
+    levels): one segment per hold, in order."""
+    rng = np.random.default_rng(seed)
+    timeline = Timeline(tuple(f"r{k}" for k in range(roles)), fps, hold, move)
+    anchors = rng.uniform(100, 500, (roles, 4, 2))
+    tracker = StillTracker(min_still_s=1.0, tolerance_px=0.25)
+    for n in range(timeline.frame_count()):
+        t = n / fps
+        k, s = timeline.at(t)
+        nxt = anchors[min(k + 1, roles - 1)]
+        pts = (1 - s) * anchors[k] + s * nxt + rng.normal(0, 0.03, (4, 2))
+        tracker.add(n, t, {i: pts[i] for i in range(4)})
+    segments = tracker.finish()
+    assert len(segments) == roles
+    period = hold + move
+    for k, seg in enumerate(segments):
+        assert seg.start_s == pytest.approx(k * period, abs=1.0 / fps + 1e-9)
+        assert seg.end_s <= k * period + hold + 1.0 / fps + 1e-9  # a frame that moved < tol
+        assert seg.end_s - seg.start_s >= 1.0 - 1e-9
+        assert seg.frame_count >= round(fps * 1.0)
+
+
+def test_short_holds_and_lost_tags_are_not_segments() -> None:
+    tracker = StillTracker(min_still_s=1.0, tolerance_px=0.25)
+    p = {0: np.array([10.0, 10.0])}
+    for n in range(8):  # 0.7 s still at 10 Hz: too short
+        tracker.add(n, n / 10, p)
+    tracker.add(8, 0.8, {0: np.array([20.0, 10.0])})
+    for n in range(9, 30):  # tags lost: no segment
+        tracker.add(n, n / 10, {})
+    assert tracker.finish() == []
+    with pytest.raises(InputError, match="positive"):
+        StillTracker(min_still_s=0.0)
+
+
+def test_a_slow_drift_is_motion() -> None:
+    tracker = StillTracker(min_still_s=1.0, tolerance_px=0.25)
+    for n in range(40):  # 0.2 px per frame: each step under the tolerance, 8 px in all
+        tracker.add(n, n / 10, {0: np.array([10.0 + 0.2 * n, 10.0])})
+    segments = tracker.finish()
+    assert all(seg.frame_count <= 4 for seg in segments)
+
+
+def test_segment_estimate_averages_and_prefers_refined_frames() -> None:
+    rng = np.random.default_rng(3)
+    frames = []
+    for k in range(40):
+        c = {0: np.array([5.0, 6.0]) + rng.normal(0, 0.04, 2), 1: np.array([50.0, 60.0])}
+        bad = {1} if k < 20 else set()
+        if k < 20:
+            c[1] = c[1] + 3.0  # the unrefined frames are off
+        if k % 2:
+            c[2] = np.array([1.0, 1.0])  # seen in half the frames
+        frames.append((c, bad))
+    frames.append(({3: np.array([0.0, 0.0])}, set()))  # seen once: dropped
+    est = segment_estimate(frames)
+    assert np.linalg.norm(est.centres[0] - [5.0, 6.0]) < 0.04 * 3 / np.sqrt(41)
+    assert np.allclose(est.centres[1], [50.0, 60.0]) and est.counts[1] == 20
+    assert 2 not in est.centres and 3 not in est.centres
+    assert est.unrefined == ()
+    assert 0.02 < est.std_px[0] < 0.06
+
+
+def test_timeline_starts_and_stops_at_rest_and_interpolates_poses() -> None:
+    timeline = Timeline(("a", "b", "c"), 10.0, 1.2, 1.0)
+    assert timeline.duration_s == pytest.approx(5.6) and timeline.frame_count() == 57
+    assert timeline.at(0.5) == (0, 0.0) and timeline.hold_of(1.2) == "a"
+    assert timeline.at(1.7)[1] == pytest.approx(0.5) and timeline.hold_of(1.7) is None
+    assert timeline.at(1.21)[1] < 1e-3 and timeline.at(2.19)[1] > 1 - 1e-3
+    assert timeline.at(5.6) == (2, 0.0)
+    a = transform(np.eye(3), np.zeros(3))
+    b = transform(Rotation.from_rotvec([0, 0, 0.6]).as_matrix(), np.array([0.1, 0.0, 0.2]))
+    assert np.allclose(interpolate_pose(a, b, 0.0), a) and np.allclose(
+        interpolate_pose(a, b, 1.0), b
+    )
+    mid = interpolate_pose(a, b, 0.5)
+    assert np.allclose(Rotation.from_matrix(mid[:3, :3]).as_rotvec(), [0, 0, 0.3])
+    with pytest.raises(InputError, match="positive") as err:
+        Timeline(("a",), 0.0, 1.0, 1.0)
+    assert err.value.setting == "fps"

@@ -1,0 +1,158 @@
+"""Still segments of a continuous recording, and feature points estimated over many frames.
+
+A recording of the learning poses (the robot holds each pose, moves smoothly in between)
+is scanned frame by frame. A frame is *still* when every tag seen in it and in the previous
+frame moved less than ``tolerance_px`` since that frame, and less than twice that since
+the first frame of the current run (a slow drift is motion too). A still segment is a run
+of still frames lasting at least ``min_still_s``. The tracker keeps only the current run's
+first and last centres: memory does not grow with the recording.
+
+Averaging the centres over the ``M`` frames of a segment divides the image noise's standard
+deviation by ``sqrt(M)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vplan_cli.errors import InputError
+
+MIN_STILL_S = 1.0
+"""Default shortest hold that counts as a still segment, s."""
+
+STILL_TOLERANCE_PX = 0.25
+"""Default largest frame-to-frame motion of a tag centre that is still image noise, px
+(edge-refined centres jitter by about 0.05 px at 3 grey levels of noise)."""
+
+
+@dataclass(frozen=True)
+class StillSegment:
+    """One still segment.
+
+    Attributes:
+        first: index of its first frame (0-based, on the image topic).
+        last: index of its last frame.
+        start_s: time of its first frame, s from the recording's start.
+        end_s: time of its last frame, s.
+    """
+
+    first: int
+    last: int
+    start_s: float
+    end_s: float
+
+    @property
+    def frame_count(self) -> int:
+        """Frames in the segment."""
+        return self.last - self.first + 1
+
+    def describe(self) -> str:
+        """``12.30-13.50 s`` (for messages)."""
+        return f"{self.start_s:.2f}-{self.end_s:.2f} s"
+
+
+def _largest_motion(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> float:
+    """Largest displacement between two frames' centres over their common ids (inf if none)."""
+    common = a.keys() & b.keys()
+    if not common:
+        return float("inf")
+    return max(float(np.linalg.norm(a[i] - b[i])) for i in common)
+
+
+class StillTracker:
+    """Finds still segments in a stream of frames (:meth:`add` each frame, then :meth:`finish`)."""
+
+    def __init__(
+        self, min_still_s: float = MIN_STILL_S, tolerance_px: float = STILL_TOLERANCE_PX
+    ) -> None:
+        """Track with the shortest hold ``min_still_s`` (s) and the motion ``tolerance_px``."""
+        if not (np.isfinite(min_still_s) and min_still_s > 0):
+            msg = f"the shortest hold must be a positive number of seconds, got {min_still_s}"
+            raise InputError(msg, setting="min_still")
+        if not (np.isfinite(tolerance_px) and tolerance_px > 0):
+            msg = f"the motion tolerance must be a positive number of pixels, got {tolerance_px}"
+            raise InputError(msg, setting="still_tolerance")
+        self.min_still_s = min_still_s
+        self.tolerance_px = tolerance_px
+        self.segments: list[StillSegment] = []
+        self._run: tuple[int, float, dict[int, np.ndarray]] | None = None
+        self._last: tuple[int, float, dict[int, np.ndarray]] | None = None
+
+    def add(self, index: int, time_s: float, centres: dict[int, np.ndarray]) -> None:
+        """Feed one frame: its index, time (s) and tag centres by id (may be empty)."""
+        still = False
+        if self._last is not None and self._run is not None and centres:
+            still = (
+                _largest_motion(centres, self._last[2]) < self.tolerance_px
+                and _largest_motion(centres, self._run[2]) < 2.0 * self.tolerance_px
+            )
+        if not still:
+            self._close()
+            self._run = (index, time_s, centres) if centres else None
+        self._last = (index, time_s, centres)
+
+    def _close(self) -> None:
+        if self._run is None or self._last is None:
+            return
+        first, start, _ = self._run
+        last, end, _ = self._last
+        if end - start >= self.min_still_s - 1e-9:
+            self.segments.append(StillSegment(first, last, start, end))
+        self._run = None
+
+    def finish(self) -> list[StillSegment]:
+        """The still segments in time order (the last run is closed)."""
+        self._close()
+        return list(self.segments)
+
+
+@dataclass(frozen=True)
+class SegmentEstimate:
+    """Feature points of one segment, each the mean over the frames where it was measured.
+
+    Attributes:
+        centres: id -> (2,) mean centre.
+        counts: id -> number of frames averaged.
+        std_px: id -> standard deviation of the per-frame centres (px, RMS of the two axes).
+        unrefined: ids never refined in any frame (their mean is over unrefined centres).
+    """
+
+    centres: dict[int, np.ndarray]
+    counts: dict[int, int]
+    std_px: dict[int, float]
+    unrefined: tuple[int, ...]
+
+
+def segment_estimate(
+    frames: list[tuple[dict[int, np.ndarray], set[int]]], min_fraction: float = 0.5
+) -> SegmentEstimate:
+    """Mean tag centres over the frames of a segment.
+
+    Args:
+        frames: per frame, (centres by id, ids whose refinement failed there).
+        min_fraction: an id must be seen in at least this fraction of the frames.
+
+    Returns:
+        The estimate; a refined measurement of an id is preferred: frames where its
+        refinement failed are left out unless it failed in every frame.
+    """
+    ids = sorted(set().union(*(set(c) for c, _ in frames))) if frames else []
+    centres: dict[int, np.ndarray] = {}
+    counts: dict[int, int] = {}
+    spread: dict[int, float] = {}
+    unrefined: list[int] = []
+    for i in ids:
+        seen = [(c[i], i in bad) for c, bad in frames if i in c]
+        if len(seen) < min_fraction * len(frames):
+            continue
+        good = [p for p, bad in seen if not bad]
+        if not good:
+            unrefined.append(i)
+            good = [p for p, _ in seen]
+        pts = np.asarray(good, dtype=float)
+        centres[i] = pts.mean(axis=0)
+        counts[i] = len(pts)
+        spread[i] = float(np.sqrt(np.mean(pts.var(axis=0)))) if len(pts) > 1 else 0.0
+    return SegmentEstimate(centres, counts, spread, tuple(unrefined))
