@@ -16,7 +16,7 @@ from vplan_cli.errors import InputError
 
 @given(
     fps=st.sampled_from([5.0, 10.0, 15.0]),
-    hold=st.floats(1.1, 2.0),
+    hold=st.floats(1.21, 2.0),  # at least min_still + one frame period (5 Hz)
     move=st.floats(0.6, 1.5),
     roles=st.integers(3, 5),
     seed=st.integers(0, 1000),

@@ -71,9 +71,15 @@ centres at i + 0.5): this is added to them. Measured on exact renders, the raw o
 class DetectorSettings:
     """OpenCV ArucoDetector parameters that differ from its defaults, chosen by measurement.
 
-    The choices and the measurement behind them: ``benchmarks/bench_markers.py --photos``
-    (recall and false positives on the photographs of ``tests/data/apriltag_photos`` and on
-    renders); see docs/pitfalls.md.
+    Measured with ``benchmarks/bench_markers.py --photos`` (24 photographs, 110 AprilTag 3
+    tags) and the renders of the tests: OpenCV's defaults find 97 tags; an adaptive window
+    up to 33 px and 8 px per cell in the bit sampling find 103 with 2 more detections that
+    AprilTag 3 does not report (both id 0 in a NASA photograph, 20 px wide); an error
+    correction rate of 0.8 finds 105 with 11 more (not taken: more false decodes);
+    ``minDistanceToBorder`` 0 instead of 3 finds two clear 50 px render tags whose quiet
+    zones come within 4..8 px of the image border, which 3 (and 2) miss (no change on the
+    photographs); ``minMarkerDistanceRate`` 0.01 finds that tag too but
+    doubles 34 tags (nested candidates), not taken. See docs/pitfalls.md.
     """
 
     adaptive_window_max: int = 33
@@ -83,6 +89,8 @@ class DetectorSettings:
     ignored_margin_per_cell: float = 0.13
     polygon_accuracy_rate: float = 0.03
     min_perimeter_rate: float = 0.03
+    min_marker_distance_rate: float = 0.125
+    min_distance_to_border: int = 0
 
 
 DEFAULT_SETTINGS = DetectorSettings()
@@ -167,6 +175,8 @@ def _aruco_detector(refinement: Refinement, settings: DetectorSettings) -> objec
     params.perspectiveRemoveIgnoredMarginPerCell = settings.ignored_margin_per_cell
     params.polygonalApproxAccuracyRate = settings.polygon_accuracy_rate
     params.minMarkerPerimeterRate = settings.min_perimeter_rate
+    params.minMarkerDistanceRate = settings.min_marker_distance_rate
+    params.minDistanceToBorder = settings.min_distance_to_border
     return cv2.aruco.ArucoDetector(dictionary, params)
 
 
