@@ -105,6 +105,7 @@ bench-inview: $(STAMP)
 bench-accuracy: $(STAMP)
 	$(PY) benchmarks/bench_markers.py
 	$(PY) benchmarks/bench_markers.py --photos
+	$(PY) benchmarks/bench_recording.py
 	$(PY) benchmarks/bench_noise.py
 	$(PY) benchmarks/learning_motions.py
 	$(PY) benchmarks/compare_centres.py
