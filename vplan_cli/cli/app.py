@@ -13,6 +13,7 @@ import typer
 from vplan_cli.cli import capture_cmd, stages
 from vplan_cli.cli.figures_cmd import figures
 from vplan_cli.cli.servo_cmd import servo
+from vplan_cli.cli.sweep_cmd import sweep
 
 app = typer.Typer(
     name="vplan",
@@ -29,6 +30,7 @@ app.command("reconstruct")(stages.reconstruct)
 app.command("plan")(stages.plan)
 app.command("figures")(figures)
 app.command("servo")(servo)
+app.command("sweep")(sweep)
 
 
 @app.callback(invoke_without_command=True)

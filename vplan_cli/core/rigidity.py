@@ -25,6 +25,11 @@ STEP_TOL = 1e-10
 """Stop when no image moves more than this (rad; metres relative to the depth): ~1e-7 px."""
 
 
+COST_TOL = 1e-10
+"""...or when the Gauss–Newton model predicts a decrease of the squared residual below this
+fraction of it (the minimum is reached to round-off)."""
+
+
 @dataclass(frozen=True)
 class RigidFit:
     """The nearest rigid motions of a model to a stack of B images of N points.
@@ -102,7 +107,7 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
     B, N = uv.shape[:2]
     r, RX, Xc = _residuals(K, model, uv, R, t)
     cost = np.sum(r**2, axis=(1, 2))
-    lam = np.full(B, 1e-4)
+    lam = np.full(B, 1e-8)
     eye6 = np.eye(6)
     for _ in range(MAX_ITERATIONS):
         # d(u, v)/dXc = (K[:2] - (u, v) K[2]) / w3; dXc/d(omega, t) = [-[R X]x | I] (left update)
@@ -115,6 +120,11 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
         diag = np.einsum("bii->bi", JtJ)
         A = JtJ + lam[:, None, None] * (diag[:, :, None] * eye6 + 1e-12 * eye6)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
+        # the decrease the Gauss-Newton model predicts: |r|^2 - |r + J step|^2
+        predicted = -(
+            2.0 * np.einsum("bi,bi->b", g, step) + np.einsum("bi,bij,bj->b", step, JtJ, step)
+        )
+        flat = predicted <= COST_TOL * cost
         R_new = rodrigues(step[:, :3]) @ R
         t_new = t + step[:, 3:]
         r_new, RX_new, Xc_new = _residuals(K, model, uv, R_new, t_new)
@@ -125,7 +135,8 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
         lam = np.where(better, np.maximum(lam / 10.0, 1e-12), lam * 10.0)
         depth = np.maximum(np.abs(t[:, 2]), 1e-12)
         size = np.maximum(np.abs(step[:, :3]).max(axis=1), np.abs(step[:, 3:]).max(axis=1) / depth)
-        if np.all((size < STEP_TOL) | (cost == 0.0) | (lam > 1e12)):
+        done = flat | (size < STEP_TOL) | (cost < 1e-24) | (lam > 1e12)
+        if np.all(done):
             break
     cTe = np.tile(np.eye(4), (B, 1, 1))
     cTe[:, :3, :3], cTe[:, :3, 3] = R, t

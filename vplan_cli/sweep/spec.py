@@ -154,8 +154,12 @@ class SweepSpec(Model):
 
     def cases(self) -> list[Case]:
         """Every case, in the grid's order (seeds vary fastest: a grid cell is contiguous)."""
-        translations: list[float | None] = [*(self.learning_translation_m or [None])]
-        rotations: list[float | None] = [*(self.learning_rotation_deg or [None])]
+        translations: list[float | None] = [None]
+        if self.learning_translation_m is not None:
+            translations = list(self.learning_translation_m)
+        rotations: list[float | None] = [None]
+        if self.learning_rotation_deg is not None:
+            rotations = list(self.learning_rotation_deg)
         jacobians: list[JacobianAxis | None] = [None]
         if self.servo and self.jacobian is not None:
             jacobians = list(self.jacobian)
