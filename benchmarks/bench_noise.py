@@ -5,9 +5,8 @@ For the paper's scene (data/scenes/paper.json, ~35 px wide) and a realistic one
 spanning ~200 px at 1.3 m), over many seeds: add Gaussian noise of sigma px to
 the exact learning images, reconstruct (linear §2.1–2.3, and linear + ML
 refinement) for each centre, plan 60 points, and at every waypoint fit a pose
-with the TRUE K and model points (PnP on K^-1-normalised points, then
-Levenberg–Marquardt on pixel residuals with the skewed K; OpenCV's projection
-ignores skew, so it is not used for the residual). Reported: the median and p90
+with the TRUE K and model points (vplan_cli.core.rigidity: the nearest rigid
+motion in pixels, skew included; the plan error of vplan sweep). Reported: the median and p90
 over all waypoints of the RMS pixel residual of that fit (0 = exactly rigid),
 the median end-effector position error of the fitted final pose (mm; the plan
 ends on the observed desired image, so this is the noise floor, equal for both
@@ -31,7 +30,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.linalg import expm, logm
-from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -40,6 +38,7 @@ from vplan_cli.core.geometry import invert
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import CENTERS, Center, reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
+from vplan_cli.core.rigidity import fit_rigid_motions
 from vplan_cli.errors import VplanError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,72 +65,6 @@ def ideal_origins(truth: Truth, center: Center, sigmas: np.ndarray) -> np.ndarra
 
 
 # --------------------------------------------------------------------------- pose fits
-
-
-def project(K: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels of (..., N, 3) camera-frame points, skew included."""
-    w = X @ K.T
-    return np.asarray(w[..., :2] / w[..., 2:3])
-
-
-def fit_poses(
-    K: np.ndarray, model: np.ndarray, uv: np.ndarray, iterations: int = 60
-) -> tuple[np.ndarray, np.ndarray]:
-    """Fit a pose to each of (B, N, 2) images with the true K and model.
-
-    PnP (SQPnP) on ``K^-1``-normalised points, then a batched Levenberg–Marquardt on
-    pixel residuals. Returns (B, 6) rotation vectors and translations, (B,) RMS px.
-    """
-    import cv2
-
-    K_inv = np.linalg.inv(K)
-    x = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ K_inv.T
-    x = x[..., :2] / x[..., 2:]
-    scale = 1e3  # SQPnP wants spread-out points: pixels of an ideal camera f = 1000
-    camera = np.diag([scale, scale, 1.0])
-    params = np.zeros((len(uv), 6))
-    previous = np.r_[np.zeros(5), 1.0]
-    for b, xb in enumerate(x * scale):
-        params[b] = previous
-        for flags in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
-            try:
-                ok, rvec, tvec = cv2.solvePnP(model, xb, camera, None, flags=flags)
-            except cv2.error:
-                continue
-            if ok:
-                params[b] = previous = np.r_[rvec.ravel(), tvec.ravel()]
-                break
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        R = Rotation.from_rotvec(p[:, :3]).as_matrix()
-        X = np.einsum("bij,nj->bni", R, model) + p[:, None, 3:]
-        return (project(K, X) - uv).reshape(len(p), -1)
-
-    lam = np.full(len(uv), 1e-3)
-    r = residual(params)
-    cost = np.sum(r**2, axis=1)
-    for _ in range(iterations):
-        h = 1e-7
-        J = np.stack(
-            [(residual(params + h * e) - residual(params - h * e)) / (2 * h) for e in np.eye(6)],
-            axis=-1,
-        )
-        JtJ = np.einsum("bki,bkj->bij", J, J)
-        g = np.einsum("bki,bk->bi", J, r)
-        A = JtJ + lam[:, None, None] * (
-            np.eye(6) * np.einsum("bii->bi", JtJ)[:, :, None] + 1e-12 * np.eye(6)
-        )
-        step = -np.linalg.solve(A, g[..., None])[..., 0]
-        trial = params + step
-        r_trial = residual(trial)
-        cost_trial = np.sum(r_trial**2, axis=1)
-        better = np.isfinite(cost_trial) & (cost_trial < cost)
-        params[better], r[better], cost[better] = trial[better], r_trial[better], cost_trial[better]
-        lam = np.where(better, lam / 3, lam * 4)
-        if np.all(np.abs(step).max(axis=1) < 1e-12):
-            break
-    rms = np.sqrt(cost / len(model))
-    return params, rms
 
 
 # --------------------------------------------------------------------------- the runs
@@ -162,11 +95,12 @@ class Tally:
 def evaluate(
     truth: Truth, uv: np.ndarray, center: Center, sigmas: np.ndarray, tally: Tally
 ) -> None:
-    params, rms = fit_poses(truth.K, truth.model, uv)
-    tally.residuals.append(rms)
-    tally.final_position_mm.append(1e3 * float(np.linalg.norm(params[-1, 3:] - truth.cT1[:3, 3])))
+    fit = fit_rigid_motions(truth.K, truth.model, uv)
+    origins = fit.cTe[:, :3, 3]
+    tally.residuals.append(fit.rms_px)
+    tally.final_position_mm.append(1e3 * float(np.linalg.norm(origins[-1] - truth.cT1[:3, 3])))
     ideal = ideal_origins(truth, center, sigmas)
-    tally.path_deviation_mm.append(1e3 * float(np.linalg.norm(params[:, 3:] - ideal, axis=1).max()))
+    tally.path_deviation_mm.append(1e3 * float(np.linalg.norm(origins - ideal, axis=1).max()))
 
 
 def run(truth: Truth, sigma: float, seeds: int, points: int) -> dict[tuple[str, str], Tally]:

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 from hypothesis import assume
 from hypothesis import strategies as st
-from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import invert, transform
+from vplan_cli.core.rigidity import fit_rigid_motions
 from vplan_cli.core.simulation import (
     LearningMotions,
     as_point_maps,
@@ -120,40 +120,13 @@ class PoseFit:
 
 
 def fit_pose(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> PoseFit:
-    """Calibrated DLT on ``K^-1``-normalised points, then Gauss–Newton on pixel residuals.
+    """The nearest rigid motion of the true model to one image (pixel residuals, skew included).
 
-    Independent of the code under test (and of OpenCV, which ignores skew).
+    ``vplan_cli.core.rigidity`` (tested against scipy in tests/core/test_rigidity.py): it is
+    independent of the reconstruction and planning code under test, and of OpenCV.
     """
-    x = np.c_[uv, np.ones(len(uv))] @ np.linalg.inv(K).T
-    x = x[:, :2] / x[:, 2:]
-    A = []
-    for (X, Y, Z), (u, v) in zip(model, x, strict=True):
-        A.append([X, Y, Z, 1, 0, 0, 0, 0, -u * X, -u * Y, -u * Z, -u])
-        A.append([0, 0, 0, 0, X, Y, Z, 1, -v * X, -v * Y, -v * Z, -v])
-    P = np.linalg.svd(np.asarray(A))[2][-1].reshape(3, 4)
-    if np.linalg.det(P[:, :3]) < 0:
-        P = -P
-    U, s, Vt = np.linalg.svd(P[:, :3])
-    R, t = U @ Vt, P[:, 3] / s.mean()
-
-    def residual(params: np.ndarray) -> np.ndarray:
-        Rm = Rotation.from_rotvec(params[:3]).as_matrix()
-        w = (model @ Rm.T + params[3:]) @ K.T
-        return (w[:, :2] / w[:, 2:] - uv).ravel()
-
-    sol = least_squares(
-        residual,
-        np.r_[Rotation.from_matrix(R).as_rotvec(), t],
-        method="lm",
-        xtol=1e-15,
-        ftol=1e-15,
-        gtol=1e-15,
-    )
-    res = sol.fun.reshape(-1, 2)
-    return PoseFit(
-        cTe=transform(Rotation.from_rotvec(sol.x[:3]).as_matrix(), sol.x[3:]),
-        rms_px=float(np.sqrt(np.mean(np.sum(res**2, axis=1)))),
-    )
+    fit = fit_rigid_motions(K, model, np.asarray(uv, dtype=float)[None])
+    return PoseFit(cTe=fit.cTe[0], rms_px=float(fit.rms_px[0]))
 
 
 def rotation_angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:

@@ -34,9 +34,7 @@ def sweep(
     ],
     scheduler: Annotated[
         str | None,
-        typer.Option(
-            "--scheduler", help="Use the Dask cluster at this address (tcp://HOST:PORT)."
-        ),
+        typer.Option("--scheduler", help="Use the Dask cluster at this address (tcp://HOST:PORT)."),
     ] = None,
     workers: Annotated[
         int | None,

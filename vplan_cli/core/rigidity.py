@@ -19,15 +19,14 @@ import numpy as np
 from vplan_cli.core.geometry import skew
 
 MAX_ITERATIONS = 50
-"""Levenberg–Marquardt iterations at most (from the DLT start a handful are used)."""
+"""Levenberg–Marquardt iterations per start, at most (a handful are used)."""
 
-STEP_TOL = 1e-10
-"""Stop when no image moves more than this (rad; metres relative to the depth): ~1e-7 px."""
+COST_TOL = 1e-12
+"""Stop when a full Gauss–Newton step would lower no image's squared residual by more than
+this fraction of it (its minimum is reached to ~1e-12 relative)."""
 
-
-COST_TOL = 1e-10
-"""...or when the Gauss–Newton model predicts a decrease of the squared residual below this
-fraction of it (the minimum is reached to round-off)."""
+MAX_PASSES = 64
+"""Passes of restarts from the neighbouring images' poses, at most (see fit_rigid_motions)."""
 
 
 @dataclass(frozen=True)
@@ -73,11 +72,12 @@ def _dlt_poses(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> tuple[np.nda
     A[:, 1::2, 4:8] = Xh
     A[:, 1::2, 8:12] = -x[..., 1:2] * Xh
     P = np.linalg.svd(A)[2][:, -1].reshape(B, 3, 4)
-    P[np.linalg.det(P[:, :, :3]) < 0] *= -1.0
+    # the sign that puts the points in front of the camera (cheirality); det(P[:, :3]) > 0
+    # is the same rule on exact data only
+    depth = np.einsum("bj,nj->bn", P[:, 2], Xh)
+    P[np.sum(depth > 0, axis=1) < N / 2] *= -1.0
     U, s, Vt = np.linalg.svd(P[:, :, :3])
-    R = U @ Vt
-    flip = np.linalg.det(R) < 0  # a degenerate DLT: keep a proper rotation to start from
-    U[flip, :, -1] *= -1.0
+    U[np.linalg.det(U @ Vt) < 0, :, -1] *= -1.0  # the nearest proper rotation
     R = U @ Vt
     t = P[:, :, 3] / s.mean(axis=1, keepdims=True)
     # undo the conditioning: X' = (X - c) / scale  =>  R X' + t = (R X + scale t - R c) / scale
@@ -95,19 +95,18 @@ def _residuals(
     return w[..., :2] / w[..., 2:] - uv, RX, Xc
 
 
-def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> RigidFit:
-    """The pose of ``model`` (N, 3) nearest each of the (B, N, 2) images, with the true ``K``.
+def _levenberg_marquardt(
+    K: np.ndarray, model: np.ndarray, uv: np.ndarray, R: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Minimise each image's squared pixel residual from the poses ``R``, ``t`` (copied).
 
-    Minimises the pixel reprojection error (eq. 1, skew included) per image.
+    Returns the poses and the (B, N, 2) residuals.
     """
-    K = np.asarray(K, dtype=float)
-    model = np.asarray(model, dtype=float)
-    uv = np.asarray(uv, dtype=float)
-    R, t = _dlt_poses(K, model, uv)
+    R, t = R.copy(), t.copy()
     B, N = uv.shape[:2]
     r, RX, Xc = _residuals(K, model, uv, R, t)
     cost = np.sum(r**2, axis=(1, 2))
-    lam = np.full(B, 1e-8)
+    lam = np.full(B, 1e-6)
     eye6 = np.eye(6)
     for _ in range(MAX_ITERATIONS):
         # d(u, v)/dXc = (K[:2] - (u, v) K[2]) / w3; dXc/d(omega, t) = [-[R X]x | I] (left update)
@@ -120,11 +119,9 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
         diag = np.einsum("bii->bi", JtJ)
         A = JtJ + lam[:, None, None] * (diag[:, :, None] * eye6 + 1e-12 * eye6)
         step = -np.linalg.solve(A, g[..., None])[..., 0]
-        # the decrease the Gauss-Newton model predicts: |r|^2 - |r + J step|^2
-        predicted = -(
-            2.0 * np.einsum("bi,bi->b", g, step) + np.einsum("bi,bij,bj->b", step, JtJ, step)
-        )
-        flat = predicted <= COST_TOL * cost
+        # what a full Gauss-Newton step would gain: |r|^2 - min |r + J d|^2 = g^T (J^T J)^-1 g
+        gn = np.linalg.solve(JtJ + 1e-12 * diag[:, :, None] * eye6, g[..., None])[..., 0]
+        flat = np.einsum("bi,bi->b", g, gn) <= COST_TOL * cost
         R_new = rodrigues(step[:, :3]) @ R
         t_new = t + step[:, 3:]
         r_new, RX_new, Xc_new = _residuals(K, model, uv, R_new, t_new)
@@ -133,11 +130,41 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
         R[better], t[better], cost[better] = R_new[better], t_new[better], cost_new[better]
         r[better], RX[better], Xc[better] = r_new[better], RX_new[better], Xc_new[better]
         lam = np.where(better, np.maximum(lam / 10.0, 1e-12), lam * 10.0)
-        depth = np.maximum(np.abs(t[:, 2]), 1e-12)
-        size = np.maximum(np.abs(step[:, :3]).max(axis=1), np.abs(step[:, 3:]).max(axis=1) / depth)
-        done = flat | (size < STEP_TOL) | (cost < 1e-24) | (lam > 1e12)
-        if np.all(done):
+        if np.all(flat | (cost < 1e-24) | (lam > 1e12)):
             break
+    return R, t, r
+
+
+def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> RigidFit:
+    """The pose of ``model`` (N, 3) nearest each of the (B, N, 2) images, with the true ``K``.
+
+    Minimises the pixel reprojection error (eq. 1, skew included) per image, from the DLT
+    pose; then, as long as it helps, restarts every image from the poses of its neighbours
+    in the stack (the waypoints of a plan are neighbouring poses: a DLT start that fell in
+    another basin, which happens for small noisy images, is pulled out of it).
+    """
+    K = np.asarray(K, dtype=float)
+    model = np.asarray(model, dtype=float)
+    uv = np.asarray(uv, dtype=float)
+    B = len(uv)
+    R, t, r = _levenberg_marquardt(K, model, uv, *_dlt_poses(K, model, uv))
+    cost = np.sum(r**2, axis=(1, 2))
+    active = np.ones(B, dtype=bool)  # images whose neighbours' poses are new to them
+    for _ in range(MAX_PASSES if B > 1 else 0):
+        images = np.flatnonzero(active)
+        starts = np.r_[np.maximum(images - 1, 0), np.minimum(images + 1, B - 1)]
+        targets = np.r_[images, images]
+        R2, t2, r2 = _levenberg_marquardt(K, model, uv[targets], R[starts], t[starts])
+        cost2 = np.sum(r2**2, axis=(1, 2))
+        improved = np.zeros(B, dtype=bool)
+        for k in np.argsort(-cost2):  # the lowest cost per image is written last
+            b = targets[k]
+            if cost2[k] < cost[b] * (1.0 - 1e-9) - 1e-24:
+                R[b], t[b], r[b], cost[b] = R2[k], t2[k], r2[k], cost2[k]
+                improved[b] = True
+        if not improved.any():
+            break
+        active = np.r_[improved[1:], False] | np.r_[False, improved[:-1]]
     cTe = np.tile(np.eye(4), (B, 1, 1))
     cTe[:, :3, :3], cTe[:, :3, 3] = R, t
     return RigidFit(cTe=cTe, residual_px=np.linalg.norm(r, axis=-1))
