@@ -44,6 +44,9 @@ def sweep(
         PlotFormatChoice, typer.Option("--plot-format", help="Format of the plots.")
     ] = PlotFormatChoice.png,
     dpi: Annotated[int, typer.Option("--dpi", help="Resolution of raster plots.")] = 150,
+    plots: Annotated[
+        bool, typer.Option("--plots/--no-plots", help="Write the plots (matplotlib).")
+    ] = True,
 ) -> None:
     """Run every case of SPEC (simulate, reconstruct, plan, servo) on Dask into DIR.
 
@@ -57,7 +60,8 @@ def sweep(
     if spec.resolve() == out.resolve():
         raise UsageError("must not be the spec file", "--out")
     with _progress_bar() as progress:
-        result = run_sweep(spec, out, scheduler, workers, progress, plot_format.value, dpi)
+        fmt = plot_format.value if plots else None
+        result = run_sweep(spec, out, scheduler, workers, progress, fmt, dpi)
     s = result.summary
     rate = result.computed / result.seconds if result.seconds > 0 else float("inf")
     where = f"{result.workers} workers" if result.computed else "nothing to compute"

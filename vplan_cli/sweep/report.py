@@ -205,7 +205,9 @@ def write_plots(
                 ax.set_ylim(-0.05, 1.05)
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize="small")
-        fig.tight_layout()
+        fig.subplots_adjust(
+            left=0.9 / fig.get_figwidth(), right=0.98, bottom=0.13, top=0.92, wspace=0.25
+        )
         target = directory / f"{name}.{fmt}"
         try:
             with atomic_path(target) as tmp:

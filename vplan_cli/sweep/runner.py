@@ -134,10 +134,12 @@ def run_sweep(
     scheduler: str | None = None,
     workers: int | None = None,
     progress: Progress | None = None,
-    plot_format: PlotFormat = "png",
+    plot_format: PlotFormat | None = "png",
     dpi: int = 150,
 ) -> SweepOutcome:
     """Compute the cases of ``spec_path`` missing from ``out`` and write the results.
+
+    ``plot_format`` None: no plots.
 
     Raises:
         InputError: a bad spec or scene, a directory started with another spec.
@@ -177,7 +179,7 @@ def run_sweep(
     write_model(out / "summary.json", summary)
     phases["summary"] = time.perf_counter() - mark
     mark = time.perf_counter()
-    plots = write_plots(summary, loaded.spec, out, plot_format, dpi)
+    plots = [] if plot_format is None else write_plots(summary, loaded.spec, out, plot_format, dpi)
     phases["plots"] = time.perf_counter() - mark
     return SweepOutcome(
         cases=len(loaded.cases),
@@ -233,7 +235,7 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
                 threads_per_worker=1,
                 processes=True,
                 host="127.0.0.1",
-                dashboard_address=None,
+                dashboard_address="127.0.0.1:0",  # loopback only, never the usual :8787
                 silence_logs=logging.CRITICAL,
                 local_directory=str(scratch),
             )

@@ -6,7 +6,15 @@ import itertools
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
-from pydantic import ConfigDict, Field, FiniteFloat, field_validator, model_validator
+from pydantic import (
+    ConfigDict,
+    Discriminator,
+    Field,
+    FiniteFloat,
+    Tag,
+    field_validator,
+    model_validator,
+)
 
 from vplan_cli.core.reconstruction import Center
 from vplan_cli.io.common import Model
@@ -49,7 +57,15 @@ class EstimatedJacobian(Model):
     )
 
 
-JacobianAxis = Literal["true"] | EstimatedJacobian
+def _jacobian_kind(value: object) -> str:
+    return "true" if isinstance(value, str) else "estimated"
+
+
+JacobianAxis = Annotated[
+    Annotated[Literal["true"], Tag("true")] | Annotated[EstimatedJacobian, Tag("estimated")],
+    Discriminator(_jacobian_kind),
+]
+"""``"true"`` (eq. 45) or the errors of an estimated Jacobian (eq. 46)."""
 
 
 class SweepSpec(Model):
