@@ -16,11 +16,12 @@ import typer
 from vplan_cli.errors import UsageError
 
 if TYPE_CHECKING:
+    from vplan_cli.sweep.report import PlotFormat
     from vplan_cli.sweep.runner import Progress
 
 
 class PlotFormatChoice(StrEnum):
-    """``--plot-format``."""
+    """``--plot-format`` (``vplan_cli.sweep.report.PlotFormat``)."""
 
     png = "png"
     pdf = "pdf"
@@ -60,7 +61,7 @@ def sweep(
     if spec.resolve() == out.resolve():
         raise UsageError("must not be the spec file", "--out")
     with _progress_bar() as progress:
-        fmt = plot_format.value if plots else None
+        fmt: PlotFormat | None = plot_format.value if plots else None
         result = run_sweep(spec, out, scheduler, workers, progress, fmt, dpi)
     s = result.summary
     rate = result.computed / result.seconds if result.seconds > 0 else float("inf")
