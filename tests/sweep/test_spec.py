@@ -11,9 +11,8 @@ import pytest
 from tests.cli.conftest import PAPER_SCENE, REPO
 from vplan_cli.errors import InputError
 from vplan_cli.io.files import read_model
-from vplan_cli.io.scene import Scene
-from vplan_cli.sweep import case as case_module
-from vplan_cli.sweep.case import run_case, simulate_case
+from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.sweep.case import case_features, case_scene, run_case
 from vplan_cli.sweep.runner import chunks, load
 from vplan_cli.sweep.spec import SweepSpec
 from vplan_cli.sweep.store import COLUMNS, ResultsStore, format_line, parse_line
@@ -97,11 +96,10 @@ def test_a_case_draws_the_noise_that_vplan_simulate_draws(tmp_path: Path, vplan)
     )
     written = json.loads((tmp_path / "features.json").read_text())["images"]
     [case] = _spec(noise_px=[0.3], seeds=[17]).cases()
-    drawn = simulate_case(read_model(PAPER_SCENE, Scene), case)
-    assert set(drawn) == set(written)
-    for role, image in written.items():
-        for p in image["points"]:
-            assert drawn[role][p["id"]] == (p["u"], p["v"])
+    drawn = case_features(read_model(PAPER_SCENE, Scene), case).model_dump(exclude_none=True)[
+        "images"
+    ]
+    assert drawn == written
 
 
 @pytest.mark.parametrize("scene_path", [PAPER_SCENE, WORKCELL])
@@ -137,7 +135,7 @@ def test_learning_axes_rescale_the_scene_motions() -> None:
             "learning_rotation_deg": [10.0],
         }
     ).cases()
-    m = case_module.case_motions(scene, case)
+    m = learning_motions(case_scene(scene, case))
     assert np.linalg.norm(m.translation) == pytest.approx(0.05)
     assert np.degrees(np.linalg.norm(m.rotation)) == pytest.approx(10.0)
     assert m.rotation2 is not None and np.degrees(np.linalg.norm(m.rotation2)) == pytest.approx(
@@ -154,7 +152,7 @@ def test_a_case_that_crashes_is_a_failed_row(monkeypatch: pytest.MonkeyPatch) ->
     def broken(*args: object, **kwargs: object) -> None:
         raise RuntimeError("boom")
 
-    monkeypatch.setattr("vplan_cli.core.planning.plan_reconstruction", broken)
+    monkeypatch.setattr("vplan_cli.core.planning.plan_image_trajectory", broken)
     out = run_case(read_model(PAPER_SCENE, Scene), _spec().cases()[0])
     assert out["status"] == "failed"
     assert out["reason"] == "plan: internal error (RuntimeError: boom)"

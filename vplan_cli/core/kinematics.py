@@ -8,6 +8,7 @@ modules that merely name :class:`Manipulator` stay light.
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -111,8 +112,13 @@ def puma560_model(remove_pedestal: bool = True) -> Any:
     return robot
 
 
+@lru_cache(maxsize=4)
 def puma560(remove_pedestal: bool = True) -> Manipulator:
-    """The paper's PUMA560 (:func:`puma560_model`) as the servo sees it."""
+    """The paper's PUMA560 (:func:`puma560_model`) as the servo sees it.
+
+    One per process (building it takes ~10 ms; a sweep servoes thousands of times): the
+    manipulator has no state that a run changes.
+    """
     robot = puma560_model(remove_pedestal)
     return Manipulator(
         name="puma560",

@@ -16,7 +16,7 @@ from pydantic import (
     model_validator,
 )
 
-from vplan_cli.core.reconstruction import Center
+from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
 from vplan_cli.io.common import Model
 
 MAX_CASES = 10_000_000
@@ -86,7 +86,7 @@ class SweepSpec(Model):
     seeds: Annotated[int, Field(ge=1, le=MAX_CASES)] | list[Seed] = Field(
         description="a count n (seeds 0..n-1) or a list of seeds"
     )
-    centers: list[Center] = Field(["centroid"], min_length=1, description="reconstruct --center")
+    centers: list[Center] = Field([DEFAULT_CENTER], min_length=1, description="reconstruct --center")
     refine: list[bool] = Field([False], min_length=1, description="reconstruct --refine")
     points: list[Points] = Field([30], min_length=1, description="plan --points")
     servo: bool = Field(False, description="servo every plan with the scene's robot")
