@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-accuracy bench-inview clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -122,6 +122,10 @@ bench: $(STAMP)
 ## plan --keep-in-view over random scenes: how often the default leaves, success vs a brute force, time.
 bench-inview: $(STAMP)
 	$(PY) benchmarks/bench_inview.py
+
+## vplan sweep throughput: linear/refined/servo cases per second, locally and on a 2-worker scheduler.
+bench-sweep: $(STAMP)
+	$(PY) benchmarks/bench_sweep.py
 
 ## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
 bench-accuracy: $(STAMP)

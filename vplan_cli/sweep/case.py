@@ -68,7 +68,7 @@ def model_in_id_order(scene: Scene, ids: np.ndarray) -> np.ndarray:
 
 def run_case(scene: Scene, case: Case) -> Outcome:
     """Run one case; every failure is returned as ``status`` and ``reason``, never raised."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     out: Outcome = {}
     stage = "simulate"
     try:
@@ -89,6 +89,7 @@ def run_case(scene: Scene, case: Case) -> Outcome:
         text = _one_line(f"{type(err).__name__}: {err}")
         out["status"], out["reason"] = "failed", f"{stage}: internal error ({text})"
     out["case_time_s"] = time.perf_counter() - start
+    out["case_cpu_s"] = time.process_time() - cpu
     return out
 
 

@@ -73,7 +73,10 @@ class SweepRow(Model):
     final_position_error_m: FiniteFloat | None = None
     final_rotation_error_rad: FiniteFloat | None = None
     joints_within_limits: bool | None = None
-    case_time_s: FiniteFloat = Field(description="wall time of the case in its worker")
+    case_time_s: FiniteFloat = Field(description="wall time of the case in its worker, s")
+    case_cpu_s: FiniteFloat | None = Field(
+        None, description="CPU time of the case in its worker process, s"
+    )
 
 
 COLUMNS: tuple[str, ...] = tuple(SweepRow.model_fields)
