@@ -23,6 +23,10 @@ from vplan_cli.io.trajectory import TrajectoryRow
 
 def file_models() -> dict[str, type[BaseModel]]:
     """Every file kind with a schema, by schema name. Add new file kinds here."""
+    from vplan_cli.sweep.report import SweepSummary
+    from vplan_cli.sweep.spec import SweepSpec
+    from vplan_cli.sweep.store import SweepManifest, SweepRow
+
     return {
         "scene": Scene,
         "features": Features,
@@ -31,6 +35,10 @@ def file_models() -> dict[str, type[BaseModel]]:
         "capture": Capture,
         "summary": Summary,
         "plan": PlanRecord,
+        "sweep-spec": SweepSpec,
+        "sweep-row": SweepRow,
+        "sweep-summary": SweepSummary,
+        "sweep-manifest": SweepManifest,
     }
 
 
