@@ -173,6 +173,8 @@ def test_a_torn_last_line_is_dropped_and_a_foreign_table_refused(tmp_path: Path)
     loaded = load(spec_path)
     out = tmp_path / "out"
     store = ResultsStore.open(out, loaded.manifest, loaded.cases)
+    assert not out.exists()  # nothing written before the cluster is there
+    store.start()
     row = {
         **{"case": 0, "scene": str(PAPER_SCENE), "noise_px": 0.0, "seed": 0, "center": "centroid"},
         **{
@@ -189,6 +191,7 @@ def test_a_torn_last_line_is_dropped_and_a_foreign_table_refused(tmp_path: Path)
         handle.write(format_line({**row, "case": 1, "seed": 1})[:25])  # killed mid-write
     again = ResultsStore.open(out, loaded.manifest, loaded.cases)
     assert [c.index for c in again.pending(loaded.cases)] == [1, 2]
+    again.start()
     assert (out / "results.csv").read_text().count("\n") == 2  # header + case 0
     assert parse_line(again.lines[0]).status == "ok"
     (out / "results.csv").write_text(",".join(COLUMNS) + "\n" + format_line({**row, "seed": 5}))

@@ -22,7 +22,11 @@ from vplan_cli.sweep.case import run_case
 from vplan_cli.sweep.runner import load, run_sweep
 
 WORKCELL = REPO / "data" / "scenes" / "workcell.json"
-TIMES = {"case_time_s", "case_cpu_s", "refinement_time_s"}  # wall times: the only columns that may differ
+TIMES = {
+    "case_time_s",
+    "case_cpu_s",
+    "refinement_time_s",
+}  # wall times: the only columns that may differ
 HEAVY = ("cv2", "roboticstoolbox", "matplotlib", "rosbags")
 
 

@@ -41,6 +41,7 @@ SETTING_FLAGS: dict[str, str] = {
     "format": "--format",
     "image_size": "--keep-in-view",
     "margin_px": "--margin",
+    "workers": "--workers",
 }
 """Stage parameter -> the flag that sets it."""
 

@@ -45,7 +45,7 @@ CHUNK_CAP = {"linear": 64, "refined": 4, "servo": 1}
 TASKS_PER_WORKER = 8
 """Aim for this many tasks per worker (load balance and a live progress bar)."""
 
-CONNECT_TIMEOUT_S = 20.0
+CONNECT_TIMEOUT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -150,10 +150,10 @@ def run_sweep(
 
     started = time.perf_counter()
     if scheduler is not None and workers is not None:
-        msg = "is for the local cluster; the scheduler's workers are its own"
-        raise UsageError(msg, "--workers")
+        msg = "are the local cluster's; a scheduler's cluster has its own workers"
+        raise UsageError(msg, setting="workers")
     if workers is not None and not 1 <= workers <= 1024:
-        raise UsageError(f"must be in 1..1024, got {workers}", "--workers")
+        raise UsageError(f"must be in 1..1024, got {workers}", setting="workers")
     loaded = load(spec_path)
     store = ResultsStore.open(out, loaded.manifest, loaded.cases)
     pending = store.pending(loaded.cases)
@@ -165,6 +165,7 @@ def run_sweep(
             mark = time.perf_counter()
             with _client(scheduler, workers) as client:
                 n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                store.start()
                 phases["start"] = time.perf_counter() - mark
                 mark = time.perf_counter()
                 _compute(client, loaded, store, pending, n_workers, progress)
@@ -203,30 +204,35 @@ def default_workers() -> int:
 
 @contextmanager
 def _client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
-    """A client of a new local cluster, or of the cluster at ``scheduler``."""
+    """A client of a new local cluster, or of the cluster at ``scheduler``.
+
+    The local cluster's scratch space is a temporary directory removed on every exit.
+    """
     import logging
 
     import dask
     from distributed import Client, LocalCluster
 
-    with dask.config.set(
-        {
-            "distributed.worker.multiprocessing-method": "forkserver",
-            "distributed.admin.tick.limit": "10s",
-        }
-    ):
+    scratch = Path(tempfile.mkdtemp(prefix="vplan-sweep-")) if scheduler is None else None
+    config = {
+        "distributed.worker.multiprocessing-method": "forkserver",
+        "distributed.admin.tick.limit": "10s",
+    }
+    if scratch is not None:
+        config["temporary-directory"] = str(scratch)
+    with dask.config.set(config):
         if scheduler is not None:
             try:
                 client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
             except (OSError, ValueError, TypeError) as err:
-                raise InputError(f"cannot connect: {err}", "--scheduler") from None
+                raise InputError(f"cannot connect to the scheduler: {err}", scheduler) from None
             try:
                 _check_workers(client, scheduler)
                 yield client
             finally:
                 client.close()
             return
-        scratch = Path(tempfile.mkdtemp(prefix="vplan-sweep-"))
+        assert scratch is not None
         cluster = None
         _preload_workers()
         try:
@@ -290,7 +296,7 @@ def _check_workers(client: Client, address: str) -> None:
             f"the scheduler has no workers (waited {CONNECT_TIMEOUT_S:g} s): start "
             f"`dask worker {address}`"
         )
-        raise StageError(msg, "--scheduler") from None
+        raise StageError(msg, address) from None
     try:
         versions = client.run(_worker_version)
     except Exception as err:
@@ -298,7 +304,7 @@ def _check_workers(client: Client, address: str) -> None:
             f"the workers cannot run vplan ({type(err).__name__}: {err}): install vplan on "
             "every worker"
         )
-        raise StageError(msg, "--scheduler") from None
+        raise StageError(msg, address) from None
     other = {w: v for w, v in versions.items() if v != __version__}
     if other:
         worker, version = next(iter(other.items()))
@@ -306,7 +312,7 @@ def _check_workers(client: Client, address: str) -> None:
             f"worker {worker} runs vplan {version}, this client {__version__}: install the "
             "same vplan everywhere"
         )
-        raise StageError(msg, "--scheduler")
+        raise StageError(msg, address)
 
 
 def _worker_version() -> str:

@@ -86,7 +86,9 @@ class SweepSpec(Model):
     seeds: Annotated[int, Field(ge=1, le=MAX_CASES)] | list[Seed] = Field(
         description="a count n (seeds 0..n-1) or a list of seeds"
     )
-    centers: list[Center] = Field([DEFAULT_CENTER], min_length=1, description="reconstruct --center")
+    centers: list[Center] = Field(
+        [DEFAULT_CENTER], min_length=1, description="reconstruct --center"
+    )
     refine: list[bool] = Field([False], min_length=1, description="reconstruct --refine")
     points: list[Points] = Field([30], min_length=1, description="plan --points")
     servo: bool = Field(False, description="servo every plan with the scene's robot")

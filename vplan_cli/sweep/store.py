@@ -190,10 +190,13 @@ class ResultsStore:
         self.path = directory / RESULTS
         self.lines: dict[int, str] = {}
         self._handle: IO[str] | None = None
+        self._started = False
+        self._torn = False
 
     @classmethod
     def open(cls, directory: Path, manifest: SweepManifest, cases: list[Case]) -> ResultsStore:
-        """Open ``directory`` for ``manifest``: start it, or resume the cases it holds.
+        """Check ``directory`` for ``manifest`` and read the cases it holds (writes nothing:
+        :meth:`start` does, once the cluster is there).
 
         Raises:
             InputError: the directory was started with another spec, or its table is not
@@ -205,14 +208,22 @@ class ResultsStore:
             raise InputError("exists and is not a directory", directory)
         if target.exists():
             _check_same(read_model(target, SweepManifest), manifest, target)
+            store._started = True
         elif store.path.exists():
             msg = f"has a {RESULTS} but no {MANIFEST}: not a directory vplan sweep started"
             raise InputError(msg, directory)
-        else:
-            write_model(target, manifest)
         if store.path.exists():
             store._resume(cases)
         return store
+
+    def start(self) -> None:
+        """Write the manifest of a new directory; drop a torn last line of a killed run."""
+        if not self._started:
+            write_model(self.directory / MANIFEST, self.manifest)
+            self._started = True
+        if self._torn:
+            self._rewrite(unordered=True)
+            self._torn = False
 
     def _resume(self, cases: list[Case]) -> None:
         """Read the finished cases; drop a torn last line (the run was killed mid-write)."""
@@ -236,8 +247,7 @@ class ResultsStore:
                 msg = f"line {number}: case {row.case} is not the spec's case {row.case}"
                 raise InputError(msg, self.path)
             self.lines.setdefault(row.case, line)
-        if len(complete) != len(data) or not lines:
-            self._rewrite(unordered=True)  # drop the torn line (and write a lost header)
+        self._torn = len(complete) != len(data) or not lines  # rewritten by start()
 
     def pending(self, cases: list[Case]) -> list[Case]:
         """The cases not yet in the table."""
@@ -271,6 +281,7 @@ class ResultsStore:
     def finish(self) -> list[SweepRow]:
         """Rewrite the table in case order (atomically) and return its rows."""
         self.close()
+        self.start()
         self._rewrite(unordered=False)
         return [parse_line(self.lines[i]) for i in sorted(self.lines)]
 
