@@ -19,7 +19,6 @@ import argparse
 import csv
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -65,7 +64,6 @@ def whole_command(tmp: Path, seeds: int) -> None:
     spec = tmp / "goal.json"
     spec.write_text(json.dumps(specs(seeds)["linear"]))
     vplan = Path(sys.executable).with_name("vplan")
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     res = subprocess.run(
         [str(vplan), "sweep", str(spec), "--out", str(tmp / "goal")],
@@ -75,15 +73,12 @@ def whole_command(tmp: Path, seeds: int) -> None:
         check=False,
     )
     wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if res.returncode != 0:
         sys.exit(f"vplan sweep failed: {res.stderr}")
     cases = 4 * seeds
-    cpu = (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
     print(
         f"whole command: {cases} linear cases in {wall:.1f} s = {cases / wall:.1f} cases/s "
-        f"= {60 * cases / wall:.0f} cases/min (goal: 240 in < 15 s); CPU of the process tree "
-        f"{cpu:.1f} s"
+        f"= {60 * cases / wall:.0f} cases/min (goal: 240 in < 15 s)"
     )
     print(f"  {res.stderr.strip().splitlines()[-1]}")
     cpu_cases = _case_cpu(tmp / "goal" / "results.csv")

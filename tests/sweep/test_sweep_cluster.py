@@ -153,6 +153,8 @@ def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path: Path, sche
         proc.send_signal(signal.SIGKILL)
     finally:
         proc.wait()
+        if proc.stderr is not None:
+            proc.stderr.close()
     before = results.read_text().splitlines(keepends=True)
     complete = [line for line in before[1:] if line.endswith("\n")]
     assert 0 < len(complete) < 300, "the kill must land mid-sweep for this test to mean anything"
