@@ -167,6 +167,8 @@ def run_sweep(
                 n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
                 store.start()
                 phases["start"] = time.perf_counter() - mark
+                if plot_format is not None:
+                    _import_matplotlib_meanwhile()
                 mark = time.perf_counter()
                 _compute(client, loaded, store, pending, n_workers, progress)
                 phases["compute"] = time.perf_counter() - mark
@@ -194,6 +196,22 @@ def run_sweep(
     )
 
 
+def _import_matplotlib_meanwhile() -> None:
+    """Import matplotlib (~1 s) in a thread while the cases run: the client only waits then."""
+    import threading
+
+    def load() -> None:
+        try:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            import matplotlib.pyplot
+        except Exception:  # the plots will say what is wrong
+            return
+
+    threading.Thread(target=load, name="vplan-sweep-matplotlib", daemon=True).start()
+
+
 def default_workers() -> int:
     """One worker per core this process may use."""
     try:
@@ -214,8 +232,11 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
     from distributed import Client, LocalCluster
 
     scratch = Path(tempfile.mkdtemp(prefix="vplan-sweep-")) if scheduler is None else None
+    import multiprocessing
+
+    forkserver = "forkserver" in multiprocessing.get_all_start_methods()  # not on Windows
     config = {
-        "distributed.worker.multiprocessing-method": "forkserver",
+        "distributed.worker.multiprocessing-method": "forkserver" if forkserver else "spawn",
         "distributed.admin.tick.limit": "10s",
     }
     if scratch is not None:
@@ -234,7 +255,8 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
             return
         assert scratch is not None
         cluster = None
-        _preload_workers()
+        if forkserver:
+            _preload_workers()
         try:
             cluster = LocalCluster(
                 n_workers=workers or default_workers(),
