@@ -20,10 +20,13 @@ from vplan_cli.sweep.store import COLUMNS, ResultsStore, format_line, parse_line
 WORKCELL = REPO / "data" / "scenes" / "workcell.json"
 
 
+def _parse(spec: dict[str, object]) -> SweepSpec:
+    """A spec as ``vplan sweep`` reads it (from JSON text)."""
+    return SweepSpec.model_validate_json(json.dumps(spec))
+
+
 def _spec(**axes: object) -> SweepSpec:
-    return SweepSpec.model_validate(
-        {"scenes": [str(PAPER_SCENE)], "noise_px": [0.0], "seeds": 2, **axes}
-    )
+    return _parse({"scenes": [str(PAPER_SCENE)], "noise_px": [0.0], "seeds": 2, **axes})
 
 
 def test_the_grid_is_the_product_of_the_axes_seeds_fastest() -> None:
@@ -106,7 +109,7 @@ def test_a_case_draws_the_noise_that_vplan_simulate_draws(tmp_path: Path, vplan)
 def test_noise_free_plans_are_rigid_and_noisy_ones_are_not(scene_path: Path) -> None:
     """The plan error against the truth: ~0 on exact images (every waypoint a rigid motion)."""
     scene = read_model(scene_path, Scene)
-    cases = SweepSpec.model_validate(
+    cases = _parse(
         {
             "scenes": [str(scene_path)],
             "noise_px": [0.0, 0.2],
@@ -126,7 +129,7 @@ def test_noise_free_plans_are_rigid_and_noisy_ones_are_not(scene_path: Path) -> 
 
 def test_learning_axes_rescale_the_scene_motions() -> None:
     scene = read_model(WORKCELL, Scene)
-    [case] = SweepSpec.model_validate(
+    [case] = _parse(
         {
             "scenes": [str(WORKCELL)],
             "noise_px": [0.0],
@@ -141,7 +144,7 @@ def test_learning_axes_rescale_the_scene_motions() -> None:
     assert m.rotation2 is not None and np.degrees(np.linalg.norm(m.rotation2)) == pytest.approx(
         10.0
     )
-    tiny = SweepSpec.model_validate(
+    tiny = _parse(
         {"scenes": [str(WORKCELL)], "noise_px": [0.5], "seeds": 1, "learning_translation_m": [1e-6]}
     ).cases()[0]
     out = run_case(scene, tiny)

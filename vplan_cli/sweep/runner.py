@@ -24,7 +24,7 @@ import numpy as np
 
 from vplan_cli.errors import InputError, StageError, UsageError
 from vplan_cli.io.files import read_model, write_model
-from vplan_cli.io.scene import Scene, learning_motions
+from vplan_cli.io.scene import Scene
 from vplan_cli.sweep.spec import Case, SweepSpec
 from vplan_cli.sweep.store import (
     COLUMNS,
@@ -119,12 +119,11 @@ def chunks(cases: list[Case], workers: int) -> list[list[Case]]:
 
 def learning_magnitudes(scene: Scene, case: Case) -> tuple[float, float]:
     """The length (m) and angle (deg) of the case's learning motions."""
-    motions = learning_motions(scene)
     t = case.learning_translation_m
     r = case.learning_rotation_deg
     return (
-        float(np.linalg.norm(motions.translation)) if t is None else t,
-        math.degrees(float(np.linalg.norm(motions.rotation))) if r is None else r,
+        float(np.linalg.norm(scene.learning.translation)) if t is None else t,
+        scene.learning.rotation.angle_deg if r is None else r,
     )
 
 
@@ -176,6 +175,9 @@ def run_sweep(
             phases["stop"] = time.perf_counter() - mark
     finally:
         store.close()
+    if missing := store.pending(loaded.cases):
+        msg = f"{len(missing)} cases were not computed (first: case {missing[0].index}); rerun"
+        raise StageError(msg, out)
     mark = time.perf_counter()
     rows = store.finish()
     summary = summarise(loaded.spec, loaded.cases, rows)

@@ -176,7 +176,7 @@ def parse_line(line: str) -> SweepRow:
         raise ValueError(msg)
     raw = {c: v for c, v in zip(COLUMNS, cells, strict=True) if v != "" or c == "reason"}
     try:
-        return SweepRow.model_validate(raw)
+        return SweepRow.model_validate(raw, strict=False)  # CSV cells are text
     except ValidationError as err:
         raise ValueError(describe_validation_error(err)) from None
 
