@@ -65,9 +65,9 @@ def sweep(
         result = run_sweep(spec, out, scheduler, workers, progress, fmt, dpi)
     s = result.summary
     rate = result.computed / result.seconds if result.seconds > 0 else float("inf")
-    where = f"{result.workers} workers" if result.computed else "nothing to compute"
+    where = f" on {result.workers} worker threads" if result.computed else ""
     typer.echo(
-        f"{result.cases} cases ({result.resumed} already done, {result.computed} computed on "
+        f"{result.cases} cases ({result.resumed} already done, {result.computed} computed"
         f"{where}, {rate:.1f} cases/s overall in {result.seconds:.1f} s): {s.ok} ok, "
         f"{s.refused} refused, {s.failed} failed"
     )

@@ -78,6 +78,7 @@ class SweepOutcome:
     outputs: list[Path]
     seconds: float
     workers: int
+    """Worker threads (task slots) the cases ran on (0: nothing to compute)."""
     phases: dict[str, float]
     """Wall time of each phase, s: start (the cluster), compute, stop, write."""
 
@@ -163,7 +164,7 @@ def run_sweep(
         if pending:
             mark = time.perf_counter()
             with _client(scheduler, workers) as client:
-                n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+                n_workers = sum(client.nthreads().values())  # task slots
                 store.start()
                 phases["start"] = time.perf_counter() - mark
                 if plot_format is not None:
@@ -303,9 +304,12 @@ def _preload_workers() -> None:
     """
     import multiprocessing
 
-    from distributed.utils import get_mp_context
+    try:
+        from distributed.utils import get_mp_context
 
-    get_mp_context()  # distributed sets its own preload list once; ours replaces it
+        get_mp_context()  # distributed sets its own preload list once; ours replaces it
+    except ImportError:  # another distributed: its list, if any, is set later (workers import)
+        pass
     multiprocessing.get_context("forkserver").set_forkserver_preload(list(WORKER_PRELOAD))
 
 
