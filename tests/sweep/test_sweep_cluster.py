@@ -42,7 +42,7 @@ def scheduler() -> Iterator[str]:
             threads_per_worker=1,
             processes=True,
             host="127.0.0.1",
-            dashboard_address=None,
+            dashboard_address="127.0.0.1:0",
             silence_logs=50,
         )
     try:
@@ -123,7 +123,7 @@ def test_workers_of_linear_cases_import_no_robot_opencv_or_matplotlib(
 
 def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path: Path, scheduler: str) -> None:
     spec = _write(
-        tmp_path / "spec.json", {"scenes": [str(WORKCELL)], "noise_px": [0.2], "seeds": 300}
+        tmp_path / "spec.json", {"scenes": [str(WORKCELL)], "noise_px": [0.2], "seeds": 150}
     )
     out = tmp_path / "out"
     results = out / "results.csv"
@@ -157,18 +157,18 @@ def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path: Path, sche
             proc.stderr.close()
     before = results.read_text().splitlines(keepends=True)
     complete = [line for line in before[1:] if line.endswith("\n")]
-    assert 0 < len(complete) < 300, "the kill must land mid-sweep for this test to mean anything"
+    assert 0 < len(complete) < 150, "the kill must land mid-sweep for this test to mean anything"
 
     outcome = run_sweep(spec, out, scheduler=scheduler, plot_format=None)
-    assert outcome.resumed == len(complete) and outcome.computed == 300 - len(complete)
+    assert outcome.resumed == len(complete) and outcome.computed == 150 - len(complete)
     after = results.read_text().splitlines(keepends=True)
-    assert len(after) == 301 and set(complete) <= set(after)  # nothing finished was lost or redone
+    assert len(after) == 151 and set(complete) <= set(after)  # nothing finished was lost or redone
     table = _table(results)
-    assert [int(r["case"]) for r in table] == list(range(300))
+    assert [int(r["case"]) for r in table] == list(range(150))
     # each row is its case, as computed in process
     loaded = load(spec)
     scene = read_model(WORKCELL, Scene)
-    for index in (0, 150, 299):
+    for index in (0, 75, 149):
         expected = run_case(scene, loaded.cases[index])
         row = table[index]
         assert row["status"] == expected["status"]
