@@ -200,3 +200,23 @@ def test_a_torn_last_line_is_dropped_and_a_foreign_table_refused(tmp_path: Path)
     (out / "results.csv").write_text(",".join(COLUMNS) + "\n" + format_line({**row, "seed": 5}))
     with pytest.raises(InputError, match="not the spec's case"):
         ResultsStore.open(out, loaded.manifest, loaded.cases)
+
+
+def test_a_servo_case_with_an_estimated_jacobian_converges_noise_free() -> None:
+    """Eq. (46) errors reach the servo; noise-free, the run ends at the desired pose."""
+    spec = _parse(
+        {
+            "scenes": [str(WORKCELL)],
+            "noise_px": [0.0],
+            "seeds": 1,
+            "points": [10],
+            "servo": True,
+            "jacobian": [{"intrinsics_error": 0.05, "camera_rotation_error_deg": 3.0}],
+        }
+    )
+    [case] = spec.cases()
+    out = run_case(read_model(WORKCELL, Scene), case)
+    assert out["status"] == "ok", out
+    assert out["converged"] is True and out["joints_within_limits"] is True
+    assert float(out["final_position_error_m"]) < 1e-4  # type: ignore[arg-type]
+    assert float(out["plan_error_max_px"]) < 1e-6  # type: ignore[arg-type]
