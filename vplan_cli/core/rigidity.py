@@ -58,8 +58,16 @@ def rodrigues(rotvec: np.ndarray) -> np.ndarray:
     return np.asarray(np.eye(3) + a[:, None, None] * S + b[:, None, None] * (S @ S))
 
 
-def _dlt_poses(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Calibrated DLT of every image: (B, 3, 3) rotations and (B, 3) translations."""
+def _dlt_poses(
+    K: np.ndarray, model: np.ndarray, uv: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Calibrated DLT of every image: (B, 3, 3) rotations and (B, 3) translations.
+
+    The DLT fixes the camera matrix up to sign. The sign putting most points in front of
+    the camera (cheirality) is returned first; where ``det(P[:, :3]) > 0`` picks the other
+    one (points behind the camera project to the same pixels: pixels cannot tell), that
+    pose is returned too: ``(R, t, other, R_other, t_other)`` with ``other`` a (B,) mask.
+    """
     x = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ np.linalg.inv(K).T
     x = x[..., :2] / x[..., 2:]
     centre = model.mean(axis=0)
@@ -72,17 +80,21 @@ def _dlt_poses(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> tuple[np.nda
     A[:, 1::2, 4:8] = Xh
     A[:, 1::2, 8:12] = -x[..., 1:2] * Xh
     P = np.linalg.svd(A)[2][:, -1].reshape(B, 3, 4)
-    # the sign that puts the points in front of the camera (cheirality); det(P[:, :3]) > 0
-    # is the same rule on exact data only
     depth = np.einsum("bj,nj->bn", P[:, 2], Xh)
     P[np.sum(depth > 0, axis=1) < N / 2] *= -1.0
-    U, s, Vt = np.linalg.svd(P[:, :, :3])
-    U[np.linalg.det(U @ Vt) < 0, :, -1] *= -1.0  # the nearest proper rotation
-    R = U @ Vt
-    t = P[:, :, 3] / s.mean(axis=1, keepdims=True)
-    # undo the conditioning: X' = (X - c) / scale  =>  R X' + t = (R X + scale t - R c) / scale
-    t = scale * t - R @ centre
-    return R, t
+    other = np.linalg.det(P[:, :, :3]) < 0
+
+    def pose(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        U, s, Vt = np.linalg.svd(P[:, :, :3])
+        U[np.linalg.det(U @ Vt) < 0, :, -1] *= -1.0  # the nearest proper rotation
+        R = U @ Vt
+        t = P[:, :, 3] / s.mean(axis=1, keepdims=True)
+        # undo the conditioning: X' = (X - c)/scale  =>  R X' + t = (R X + scale t - R c)/scale
+        return R, scale * t - R @ centre
+
+    R, t = pose(P)
+    R_other, t_other = pose(-P[other])
+    return R, t, other, R_other, t_other
 
 
 def _residuals(
@@ -139,16 +151,25 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
     """The pose of ``model`` (N, 3) nearest each of the (B, N, 2) images, with the true ``K``.
 
     Minimises the pixel reprojection error (eq. 1, skew included) per image, from the DLT
-    pose; then, as long as it helps, restarts every image from the poses of its neighbours
-    in the stack (the waypoints of a plan are neighbouring poses: a DLT start that fell in
-    another basin, which happens for small noisy images, is pulled out of it).
+    pose (both of its signs where they are in doubt: the nearest rigid motion of a bad plan
+    may put features behind the camera, which pixels cannot tell); then, as long as it
+    helps, restarts every image from the poses of its neighbours in the stack (the
+    waypoints of a plan are neighbouring poses: a DLT start that fell in another basin,
+    which happens for small noisy images, is pulled out of it).
     """
     K = np.asarray(K, dtype=float)
     model = np.asarray(model, dtype=float)
     uv = np.asarray(uv, dtype=float)
     B = len(uv)
-    R, t, r = _levenberg_marquardt(K, model, uv, *_dlt_poses(K, model, uv))
+    R0, t0, other, R1, t1 = _dlt_poses(K, model, uv)
+    R, t, r = _levenberg_marquardt(K, model, uv, R0, t0)
     cost = np.sum(r**2, axis=(1, 2))
+    if other.any():  # the DLT's other sign, where its two rules disagree
+        R1, t1, r1 = _levenberg_marquardt(K, model, uv[other], R1, t1)
+        cost1 = np.sum(r1**2, axis=(1, 2))
+        index = np.flatnonzero(other)[cost1 < cost[other]]
+        keep = cost1 < cost[other]
+        R[index], t[index], r[index], cost[index] = R1[keep], t1[keep], r1[keep], cost1[keep]
     active = np.ones(B, dtype=bool)  # images whose neighbours' poses are new to them
     for _ in range(MAX_PASSES if B > 1 else 0):
         images = np.flatnonzero(active)
