@@ -47,6 +47,7 @@ SETTING_FLAGS: dict[str, str] = {
     "still": "--still",
     "min_still": "--min-still",
     "still_tolerance": "--still-tolerance",
+    "workers": "--workers",
 }
 """Stage parameter -> the flag that sets it."""
 
