@@ -102,6 +102,14 @@ class DegenerateGeometryError(InputError):
     """The numbers are valid but the geometry cannot define the quantity asked for."""
 
 
+class ConditioningError(DegenerateGeometryError):
+    """The linear method cannot decide from these numbers (pixel noise, not the geometry).
+
+    The refinement does not stop on these: it starts elsewhere and re-checks the
+    geometry from the refined fit.
+    """
+
+
 class StageError(VplanError):
     """A stage failed for a reason other than its input (exit 1)."""
 

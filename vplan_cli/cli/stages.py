@@ -123,17 +123,24 @@ def reconstruct(
     write_model(out, params)
     report = params.refinement
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)
-    refined = (
-        ""
-        if report is None
-        else f", refined: RMS {report.initial_rms_px:.3g} -> {report.final_rms_px:.3g} px"
-    )
+    modulus = params.G01_complex_modulus
+    refined = ""
+    if report is not None:
+        noise = report.noise_estimate_px
+        refined = (
+            f", refined ({report.start} start): RMS {report.initial_rms_px:.3g} -> "
+            f"{report.final_rms_px:.3g} px, noise estimate "
+            f"{'-' if noise is None else f'{noise:.3g}'} px"
+        )
     typer.echo(
         f"wrote {out}: {len(params.ids)} features, centre {params.center}, rotation "
-        f"{params.rotation_angle_deg:.2f} deg, worst fit {worst[0]} "
+        f"{params.rotation_angle_deg:.2f} deg, |G01 eigenvalues| "
+        f"{'-' if modulus is None else f'{modulus:.4g}'}, worst fit {worst[0]} "
         f"{worst[1].residual_max_px:.3g} px"
         f"{refined}"
     )
+    for warning in params.fit_warnings():
+        typer.echo(f"warning: {out}: {warning}", err=True)
 
 
 def plan(

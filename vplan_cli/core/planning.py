@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 
 from vplan_cli.core.geometry import dehomogenise, homogeneous, rotation_angle_from_eigenvalues
@@ -10,6 +12,10 @@ from vplan_cli.errors import DegenerateGeometryError, InputError
 
 MAX_ANGLE_RAD = np.pi - 1e-6
 """At θ = π the geodesic between the two orientations is not unique."""
+
+MIN_DEPTH = 1e-2
+"""Smallest scaled depth ``w3`` a waypoint may give a feature (the mean initial depth is 1):
+at or below it the feature is behind, or so near, the camera that its image explodes."""
 
 EIG_COND_MAX = 1e8
 """Above this condition number of the eigenvectors, fall back to scipy's Schur–Padé power."""
@@ -58,6 +64,8 @@ def plan_image_trajectory(
     sigmas: np.ndarray,
     normalisation: np.ndarray | None = None,
     desired_points: np.ndarray | None = None,
+    ids: np.ndarray | None = None,
+    center: str | None = None,
 ) -> np.ndarray:
     """Image points along the plan, eq. (14), (17), (28), (29).
 
@@ -71,9 +79,14 @@ def plan_image_trajectory(
         desired_points: (N, 2) observed desired pixels; when given, the residual of the
             fit at σ = 1 is blended in as ``σ r`` so that the plan ends exactly on the
             observation (a no-op on noise-free data).
+        ids, center: the feature ids and the centre's name, for messages only.
 
     Returns:
         (S, N, 3): ``u, v`` and the scaled depth ``w3`` of every point at every σ.
+
+    Raises:
+        DegenerateGeometryError: the desired rotation is 180 deg, or a waypoint puts a
+            feature behind (or at the centre of) the camera, ``w3 <= MIN_DEPTH``.
     """
     T = np.eye(3) if normalisation is None else normalisation
     T_inv = np.linalg.inv(T)
@@ -89,6 +102,7 @@ def plan_image_trajectory(
     Gs = projective_rotation_path(G, s_all)
     w = (w0 - a) @ Gs.transpose(0, 2, 1) + a + s_all[:, None, None] * b
     w = w @ T_inv.T
+    check_in_front(w[: len(sigmas)][..., 2], sigmas, ids, center)
     out = np.empty_like(w)
     out[..., :2] = dehomogenise(w)
     out[..., 2] = w[..., 2]
@@ -96,6 +110,33 @@ def plan_image_trajectory(
         out = out[:-1]
         out[..., :2] += sigmas[:, None, None] * (desired_points - dehomogenise(w[-1]))
     return np.asarray(out)
+
+
+def check_in_front(
+    depths: np.ndarray,
+    sigmas: np.ndarray,
+    ids: np.ndarray | None = None,
+    center: str | None = None,
+) -> None:
+    """Refuse a plan whose scaled depths ``w3`` (S, N) reach ``MIN_DEPTH`` at any step.
+
+    A rigidity check cannot see this (a pose fit accepts negative depths,
+    docs/pitfalls.md): the depths are checked directly.
+    """
+    bad = ~(depths > MIN_DEPTH)
+    if not bad.any():
+        return
+    worst = np.where(np.isnan(depths), -np.inf, depths)
+    s, i = (int(k) for k in np.unravel_index(np.argmin(worst), depths.shape))
+    name = f"feature {int(ids[i])}" if ids is not None else f"feature #{i}"
+    about = f"the {center} centre" if center is not None else "this centre"
+    msg = (
+        f"step {s} (sigma {float(sigmas[s]):.3g}) puts {name} at scaled depth "
+        f"{float(depths[s, i]):.3g} (mean initial depth 1): the planned motion about {about} "
+        "passes behind the camera or through its centre; plan about another centre (the "
+        "centroid centre moves the features' centroid in a straight line)"
+    )
+    raise DegenerateGeometryError(msg)
 
 
 def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np.ndarray:
@@ -109,4 +150,55 @@ def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np
         sigmas,
         rec.normalisation,
         rec.desired_points,
+        rec.ids,
+        rec.center,
     )
+
+
+def plan_std_px(
+    G01: np.ndarray,
+    g0: np.ndarray,
+    g01: np.ndarray,
+    initial_points: np.ndarray,
+    initial_depths: np.ndarray,
+    sigmas: np.ndarray,
+    covariance: np.ndarray,
+    normalisation: np.ndarray | None = None,
+    desired_points: np.ndarray | None = None,
+) -> np.ndarray:
+    """(S, N) first-order standard deviation (px, RMS over u and v) of every planned point.
+
+    ``covariance`` is that of ``G01`` (9, row-major), ``g0``, ``g01``, the initial depths,
+    the initial points (2N) and the desired points (2N), as the refinement records it;
+    the plan (eq. 14, 28, 29 and the end blend) is differentiated by central differences.
+    """
+    n = len(initial_depths)
+    p1 = np.zeros((n, 2)) if desired_points is None else desired_points
+    theta = np.concatenate(
+        [G01.ravel(), g0, g01, initial_depths, initial_points.ravel(), p1.ravel()]
+    )
+
+    def plan(t: np.ndarray) -> np.ndarray:
+        out = plan_image_trajectory(
+            t[:9].reshape(3, 3),
+            t[9:12],
+            t[12:15],
+            t[15 + n : 15 + 3 * n].reshape(n, 2),
+            t[15 : 15 + n],
+            sigmas,
+            normalisation,
+            None if desired_points is None else t[15 + 3 * n :].reshape(n, 2),
+        )
+        return np.asarray(out[..., :2])
+
+    edges = [0, 9, 12, 15, 15 + n, 15 + 3 * n, 15 + 5 * n]
+    block = np.concatenate([np.full(b - a, np.abs(theta[a:b]).max()) for a, b in pairwise(edges)])
+    D = np.empty((len(sigmas), n, 2, len(theta)))
+    for j in range(len(theta)):
+        h = 1e-6 * max(abs(float(theta[j])), 1e-3 * float(block[j]), 1e-12)
+        tp, tm = theta.copy(), theta.copy()
+        tp[j] += h
+        tm[j] -= h
+        D[..., j] = (plan(tp) - plan(tm)) / (2 * h)
+    var = np.einsum("sncj,jk,snck->snc", D, covariance, D)
+    return np.asarray(np.sqrt(np.maximum(var, 0.0).mean(axis=2)))

@@ -24,7 +24,7 @@ from vplan_cli.core.geometry import (
     rotation_angle_from_eigenvalues,
 )
 from vplan_cli.core.roles import REQUIRED_ROLES, ROTATION_ROLES
-from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy
+from vplan_cli.errors import ConditioningError, DegenerateGeometryError, InputError, Remedy
 
 
 class Center(StrEnum):
@@ -66,6 +66,9 @@ MIN_ROTATION_DEG = 1.0
 MIN_AXES_ANGLE_DEG = 2.0
 """The two learning rotations of the ``origin`` centre must have axes this far apart
 (measured in the whitened feature frame, see :func:`axes_intersection`)."""
+
+NOISE_NOTE = " (pixel noise can cause this: the refinement decides it from the refined fit)"
+"""Appended to the refusals that pixel noise can cause (:class:`ConditioningError`)."""
 
 COPLANAR_TOL = 1e-6
 """Relative smallest singular value of the centred scaled points below which they are coplanar."""
@@ -296,7 +299,7 @@ def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> TranslationDepths
             "translated: depths of mixed sign; the translated image is not a pure translation "
             "of the initial one, or the ids do not match between them"
         )
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
     g_t = np.mean(zt[:, None] * pt - z0[:, None] * p0, axis=0)
     return TranslationDepths(z0=z0, zt=zt, g_t=g_t, singular_values=s)
 
@@ -317,7 +320,7 @@ def _check_motion_signal(
             f"only to {noise:.3g} px; make the learning {motion} larger (and pure) between the "
             f"initial and {role} images"
         )
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
 
 
 def _check_parallax(p0_px: np.ndarray, pt_px: np.ndarray, fit: LinearFit) -> None:
@@ -334,7 +337,7 @@ def _check_parallax(p0_px: np.ndarray, pt_px: np.ndarray, fit: LinearFit) -> Non
             f"{homography:.3g} px (RMS), as well as the 3D model ({fit.residual_rms_px:.3g} px); "
             "use a non-coplanar set of at least 6 features"
         )
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
 
 
 # --------------------------------------------------------------------------- §2.2, §2.3
@@ -396,14 +399,14 @@ def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> ProjectiveMot
     alpha = _real_eigenvalue(G).real
     if abs(alpha) < np.finfo(float).eps:
         msg = f"{role}: the projective motion has no real eigenvalue to normalise by"
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
     G, b, z = G / alpha, b / alpha, z / alpha
     if np.any(z <= 0):
         msg = (
             f"{role}: depths of mixed sign; this image is not a rigid motion of the initial "
             "one, or the ids do not match"
         )
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
     return ProjectiveMotion(G=G, b=b - G @ centre, z=z, singular_values=s)
 
 
@@ -498,7 +501,7 @@ def axes_intersection(
             f"eigenvalue {lam[0]:.2g}); rotate about an axis at least {MIN_AXES_ANGLE_DEG:g} deg "
             "away (ideally perpendicular)"
         )
-        raise DegenerateGeometryError(msg)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
     return np.linalg.solve(W, np.linalg.solve(M, rhs)) + mean, float(lam[0])
 
 
@@ -521,7 +524,7 @@ def _check_geodesic_exists(G01: np.ndarray) -> np.ndarray:
             "near 180 deg, or the pixel noise is too large for the linear method (try larger "
             "learning motions or more features)"
         )
-        raise DegenerateGeometryError(msg, remedy=Remedy.refine)
+        raise ConditioningError(msg + NOISE_NOTE, remedy=Remedy.refine)
     return eig
 
 
@@ -535,6 +538,23 @@ def required_roles(center: Center) -> tuple[str, ...]:
         "paper": (*REQUIRED_ROLES, ROTATION_ROLES[0]),
         "origin": (*REQUIRED_ROLES, *ROTATION_ROLES),
     }[center]
+
+
+def checked_images(
+    images: dict[str, dict[int, tuple[float, float]]], center: Center
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The ids and (N, 2) pixels of the images a centre needs (:func:`match_ids`).
+
+    Raises:
+        InputError: a needed image is missing, ids differ, or too few features.
+    """
+    center = Center(center)
+    for role in required_roles(center):
+        if role not in images:
+            remedy = None if center is Center.centroid else Remedy.centroid_center
+            msg = f"images.{role}: missing; the {center} centre needs it"
+            raise InputError(msg, remedy=remedy)
+    return match_ids({r: images[r] for r in required_roles(center)})
 
 
 def reconstruct(
@@ -553,13 +573,7 @@ def reconstruct(
         InputError: a needed image is missing, ids differ, or the geometry is degenerate.
     """
     center = Center(center)
-    for role in required_roles(center):
-        if role not in images:
-            remedy = None if center is Center.centroid else Remedy.centroid_center
-            msg = f"images.{role}: missing; the {center} centre needs it"
-            raise InputError(msg, remedy=remedy)
-    used = {r: images[r] for r in required_roles(center)}
-    ids, px = match_ids(used)
+    ids, px = checked_images(images, center)
     T = normalising_similarity(np.vstack(list(px.values())))
     T_inv = np.linalg.inv(T)
     p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}

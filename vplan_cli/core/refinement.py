@@ -30,27 +30,47 @@ The result is returned as the parameters of eq. (10) for the same centre, so
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, replace
 from itertools import combinations
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import (
     homogeneous,
+    homography_residual_px,
+    normalising_similarity,
     rotation_angle_from_eigenvalues,
     rotation_matrix,
     skew,
 )
 from vplan_cli.core.reconstruction import (
+    COPLANAR_RESIDUAL_RATIO,
+    COPLANAR_TOL,
+    MIN_AXES_ANGLE_DEG,
+    MIN_ROTATION_DEG,
+    MIN_SIGNAL_TO_RESIDUAL,
+    Center,
+    LinearFit,
     ProjectiveReconstruction,
     RotationEstimate,
+    checked_images,
     projective_motion,
+    reconstruct,
     virtual_image_point,
 )
 from vplan_cli.core.roles import ROLES, ROTATION_ROLES
-from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy, StageError
+from vplan_cli.errors import (
+    ConditioningError,
+    DegenerateGeometryError,
+    InputError,
+    Remedy,
+    StageError,
+)
+
+LEARNING_ROLES = ROLES
 
 MAX_EVALUATIONS = 5000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
@@ -110,22 +130,6 @@ class RigidModel:
         return np.asarray(self.points(role) @ self.M.T)
 
 
-@dataclass(frozen=True)
-class RefinementReport:
-    """How the refinement went. Residuals are pixel reprojection errors over all images."""
-
-    roles: tuple[str, ...]
-    initial_rms_px: float
-    final_rms_px: float
-    image_rms_px: dict[str, float]
-    evaluations: int
-    iterations: int
-    status: int
-    message: str
-    intrinsics: np.ndarray | None
-    """``K`` (pixels, ``K33 = 1``) when the learning motions fix it (a learning rotation)."""
-
-
 # --------------------------------------------------------------------------- initialisation
 
 
@@ -140,7 +144,7 @@ def usable_images(
     wanted = set(ids.tolist())
     return {
         role: np.array([images[role][i] for i in ids], dtype=float)
-        for role in ROLES
+        for role in LEARNING_ROLES
         if role in images and set(images[role]) == wanted
     }
 
@@ -399,6 +403,157 @@ def _model_for_camera(
     )
 
 
+# --------------------------------------------------------------------------- the affine start
+
+AFFINE_DISTANCES = (3.0, 6.0, 12.0, 25.0, 50.0, 100.0, 200.0)
+"""Candidate distances of the features' centroid, in units of their RMS radius (affine start)."""
+
+CONIC_SAMPLES = 24
+"""Members of the least-singular pencil tried when the metric constraints are noisy."""
+
+
+def _upper_cholesky_2(S: np.ndarray) -> np.ndarray:
+    """The upper triangular ``L`` (positive diagonal) with ``L L^T = S`` (2x2)."""
+    c = float(np.sqrt(S[1, 1]))
+    b = S[0, 1] / c
+    a = float(np.sqrt(max(S[0, 0] - b * b, 1e-300)))
+    return np.array([[a, b], [0.0, c]])
+
+
+def _rotation_from_rows(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The rotation ``R`` nearest ``A R = B`` for two 2x3 affine cameras (rows and their cross)."""
+    a = np.vstack([A, np.cross(A[0], A[1])])
+    b = np.vstack([B, np.cross(B[0], B[1])])
+    Rt = b.T @ np.linalg.inv(a.T)  # R^T a_k = b_k
+    U, _, Vt = np.linalg.svd(Rt.T)
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        R = U @ np.diag([1.0, 1.0, -1.0]) @ Vt
+    return np.asarray(R)
+
+
+def _metric_constraints(Mhat: dict[str, np.ndarray], reference: str) -> np.ndarray:
+    """Rows linear in ``Ω``'s six entries: ``M_f Ω M_f^T = M_0 Ω M_0^T`` (one fixed camera)."""
+    iu = np.triu_indices(2)
+    rows = []
+    A0 = Mhat[reference]
+    for role, Af in Mhat.items():
+        if role in (reference, "translated"):
+            continue
+        rows.append(
+            np.column_stack([(Af @ E @ Af.T - A0 @ E @ A0.T)[iu] for E in _SYMMETRIC_BASIS])
+        )
+    return np.vstack(rows) if rows else np.zeros((0, 6))
+
+
+def _metric_conics(Mhat: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """Positive definite ``Ω = Q Q^T`` that make every image's affine camera one camera."""
+    C = _metric_constraints(Mhat, "initial")
+    if len(C) == 0:
+        return []
+    C = C / np.linalg.norm(C, axis=1, keepdims=True)
+    Vt = np.linalg.svd(np.vstack([C, np.zeros((max(0, 6 - len(C)), 6))]))[2]
+    out = []
+    for v in [Vt[-1], -Vt[-1]]:
+        omega = _symmetric(v)
+        if np.linalg.eigvalsh(omega)[0] > 0:
+            out.append(omega)
+    if not out:
+        for a in np.linspace(0.0, 2 * np.pi, CONIC_SAMPLES, endpoint=False):
+            omega = _symmetric(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2])
+            lam = np.linalg.eigvalsh(omega)
+            if lam[0] > MIN_CONIC_EIGENVALUE * lam[-1] > 0:
+                out.append(omega)
+    return out
+
+
+def _cross_solve(x: np.ndarray, A: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """The ``y`` minimising ``Σ |x_i × (A y + c_i)|²`` (x unit rays, A 3x3 or (N,3,3))."""
+    S = skew(x)
+    lhs = (S @ A).reshape(-1, A.shape[-1])
+    rhs = -np.einsum("nij,nj->ni", S, c).reshape(-1)
+    return np.asarray(np.linalg.lstsq(lhs, rhs, rcond=1e-10)[0])
+
+
+def affine_models(p: dict[str, np.ndarray]) -> list[RigidModel]:
+    """Candidate rigid models from an affine factorisation of every learning image.
+
+    The centred images stack into a rank-3 matrix ``[A R_f] S`` (Tomasi–Kanade); the
+    camera is fixed, so every image's affine camera ``A R_f`` has the same row Gram matrix
+    ``A A^T``, which fixes the metric shape ``S`` and the rotations ``R_f``. Perspective
+    is then put back with the features' centroid on the optical axis at several distances
+    (and both depth orderings, the affine Necker ambiguity); translations and the
+    rotation centre follow linearly from the rays. Needs no depth sign and no linear step.
+
+    Args:
+        p: per role, (N, 3) normalised homogeneous image points.
+    """
+    roles = [r for r in LEARNING_ROLES if r in p]
+    uv = {r: p[r][:, :2] / p[r][:, 2:3] for r in roles}
+    W = np.vstack([(uv[r] - uv[r].mean(axis=0)).T for r in roles])
+    U_, s, Vt = np.linalg.svd(W, full_matrices=False)
+    Mstack = U_[:, :3] * np.sqrt(s[:3])
+    Shat = np.sqrt(s[:3])[:, None] * Vt[:3]
+    Mhat = {r: Mstack[2 * k : 2 * k + 2] for k, r in enumerate(roles)}
+    models = []
+    centre = uv["initial"].mean(axis=0)
+    for omega in _metric_conics(Mhat):
+        try:
+            Q = np.linalg.cholesky(omega)
+        except np.linalg.LinAlgError:
+            continue
+        S = np.linalg.solve(Q, Shat).T  # (N, 3), centred
+        A = Mhat["initial"] @ Q
+        radius = float(np.sqrt(np.mean(np.sum(S**2, axis=1))))
+        S, A = S / radius, A * radius
+        rot = {r: _rotation_from_rows(A, Mhat[r] @ Q * radius) for r in roles}
+        L = _upper_cholesky_2(A @ A.T)
+        U2 = np.linalg.solve(L, A)
+        U = np.vstack([U2, np.cross(U2[0], U2[1])])
+        U, _, V2 = np.linalg.svd(U)
+        U = U @ V2
+        for flip in (1.0, -1.0):
+            D = np.diag([1.0, 1.0, flip])
+            F = D @ U
+            rotations = {r: F @ R @ F.T for r, R in rot.items()}
+            for Z in AFFINE_DISTANCES:
+                M = np.eye(3)
+                M[:2, :2] = Z * L
+                M[:2, 2] = centre
+                Y = S @ F.T + np.array([0.0, 0.0, Z])
+                models.append(_affine_model(M, Y, p, rotations))
+    return models
+
+
+def _affine_model(
+    M: np.ndarray, Y: np.ndarray, p: dict[str, np.ndarray], rotations: dict[str, np.ndarray]
+) -> RigidModel:
+    """A rigid model for a camera, structure and rotations: offsets solved from the rays."""
+    M_inv = np.linalg.inv(M)
+    rays = {r: p[r] @ M_inv.T for r in p}
+    eye = np.eye(3)
+    translation = _cross_solve(rays["translated"], eye, Y)
+    R = rotations["desired"]
+    b = _cross_solve(rays["desired"], eye, Y @ R.T)
+    rot_roles = [r for r in ROTATION_ROLES if r in p]
+    origin = None
+    if rot_roles:
+        x = np.vstack([rays[r] for r in rot_roles])
+        A = np.concatenate([np.broadcast_to(eye - rotations[r], (len(Y), 3, 3)) for r in rot_roles])
+        c = np.vstack([Y @ rotations[r].T for r in rot_roles])
+        origin = _cross_solve(x, A, c)
+    s = float(Y[:, 2].mean())  # the scale gauge: mean depth 1
+    return RigidModel(
+        M=M,
+        Y=Y / s,
+        translation=translation / s,
+        R=R,
+        b=b / s,
+        origin=None if origin is None else origin / s,
+        rotations={r: rotations[r] for r in rot_roles},
+    )
+
+
 # --------------------------------------------------------------------------- the problem
 
 
@@ -427,7 +582,7 @@ class _Problem:
     def __init__(self, px: dict[str, np.ndarray], T: np.ndarray, model: RigidModel) -> None:
         self.roles = tuple(
             role
-            for role in ROLES
+            for role in LEARNING_ROLES
             if role in px and (role not in ROTATION_ROLES or role in model.rotations)
         )
         self.rot_roles = tuple(role for role in ROTATION_ROLES if role in self.roles)
@@ -450,7 +605,7 @@ class _Problem:
             role: np.arange(k + 3 * j, k + 3 * j + 3) for j, role in enumerate(self.rot_roles)
         }
         self.size = k + 3 * len(self.rot_roles)
-        # gauges: the scale (mean depth 1) and, with one rotation, o along its axis
+        # gauges: the scale (RMS radius 1) and, with one rotation, o along its axis
         self.origin0 = model.origin
         self.axis0 = None
         if len(self.rot_roles) == 1:
@@ -487,7 +642,7 @@ class _Problem:
     # residuals -------------------------------------------------------------
     def image_residuals(self, model: RigidModel) -> dict[str, np.ndarray]:
         """Per image, (N, 2) reprojection errors in pixels."""
-        out: dict[str, np.ndarray] = {}
+        out = {}
         for role in self.roles:
             w = model.w(role)
             out[role] = (w[:, :2] / w[:, 2:3] - self.q[role]) / self.scale
@@ -496,7 +651,8 @@ class _Problem:
     def residuals(self, x: np.ndarray) -> np.ndarray:
         model = self.unpack(x)
         parts = [r.ravel() for r in self.image_residuals(model).values()]
-        gauge = [GAUGE_WEIGHT * (model.Y[:, 2].mean() - 1.0)]
+        centred = model.Y - model.Y.mean(axis=0)
+        gauge = [GAUGE_WEIGHT * (float(np.mean(np.sum(centred**2, axis=1))) - 1.0)]
         if self.axis0 is not None:
             assert model.origin is not None and self.origin0 is not None
             gauge.append(GAUGE_WEIGHT * float(self.axis0 @ (model.origin - self.origin0)))
@@ -536,10 +692,27 @@ class _Problem:
                 J[r.ravel()[:, None], self.i_rot[role]] = (PM @ dphi).reshape(-1, 3)
                 J[r.ravel()[:, None], self.i_o] = (PM @ (np.eye(3) - A)).reshape(-1, 3)
             J[r[:, :, None], self.i_Y[:, None, :]] = PM @ A
-        J[-self.gauge_rows, self.i_Y[:, 2]] = GAUGE_WEIGHT / n
+        J[-self.gauge_rows, self.i_Y] = GAUGE_WEIGHT * 2.0 / n * (model.Y - model.Y.mean(axis=0))
         if self.axis0 is not None:
             J[-1, self.i_o] = GAUGE_WEIGHT * self.axis0
         return J
+
+
+def gauged(model: RigidModel) -> RigidModel:
+    """The same model with the scale gauge of the refinement: features of RMS radius 1.
+
+    With this gauge the near-affine valley (focal length and distance growing together)
+    is a straight line in the parameters, which Levenberg–Marquardt follows quickly;
+    with a fixed mean depth it is curved and the iterations crawl.
+    """
+    s = float(np.sqrt(np.mean(np.sum((model.Y - model.Y.mean(axis=0)) ** 2, axis=1))))
+    return replace(
+        model,
+        Y=model.Y / s,
+        translation=model.translation / s,
+        b=model.b / s,
+        origin=None if model.origin is None else model.origin / s,
+    )
 
 
 def _rms(residuals: dict[str, np.ndarray]) -> float:
@@ -555,7 +728,7 @@ def _rotation_estimate(
     origin: np.ndarray,
     Y: np.ndarray,
     T: np.ndarray,
-    linear: RotationEstimate,
+    fit: LinearFit,
 ) -> RotationEstimate:
     """``G0r = M R_r M^-1``, ``g_bar = (I - G0r) M o`` and the axis line (as eq. 22-23)."""
     T_inv = np.linalg.inv(T)
@@ -574,22 +747,26 @@ def _rotation_estimate(
         axis=axis / np.linalg.norm(axis),
         point_on_axis=T @ g0_px,
         axis_singular_values=s_axis,
-        fit=linear.fit,
+        fit=fit,
     )
 
 
 def projective_parameters(
-    model: RigidModel, rec: ProjectiveReconstruction
+    model: RigidModel,
+    rec: ProjectiveReconstruction,
+    fits: dict[str, LinearFit] | None = None,
 ) -> ProjectiveReconstruction:
     """The parameters of eq. (10) of a rigid model, for the centre of ``rec``.
 
     ``G01 = M R M^-1``; the centre ``c`` is the centroid of ``Y`` (centroid), ``o``
     (origin) or the κ = 0 point of the refined rotation axis line in pixel w-space
     (paper); ``g0 = M c``, ``g01 = M (R c + b) - g0``; depths ``(M Y)_3``, mean 1.
+    ``fits`` (the refined residuals) stand in for linear fits ``rec`` does not have.
 
     Raises:
         StageError: a refined feature lies behind the camera.
     """
+    fits = fits or {}
     T = rec.normalisation
     T_inv = np.linalg.inv(T)
     s = float(model.Y[:, 2].mean())
@@ -601,9 +778,11 @@ def projective_parameters(
         msg = "refinement: the refined features lie behind the camera"
         raise StageError(msg, remedy=Remedy.linear)
     rotations = {
-        role: _rotation_estimate(M, model.rotations[role], origin, Y, T, est)
-        for role, est in rec.rotations.items()
-        if origin is not None
+        role: _rotation_estimate(
+            M, R_r, origin, Y, T, rec.rotations[role].fit if role in rec.rotations else fits[role]
+        )
+        for role, R_r in model.rotations.items()
+        if origin is not None and (role in rec.rotations or role in fits)
     }
     if rec.center == "centroid":
         g0 = M @ Y.mean(axis=0)
@@ -631,6 +810,219 @@ def projective_parameters(
 
 # --------------------------------------------------------------------------- the refinement
 
+PROBE_EVALUATIONS = 60
+"""Evaluations each competing start gets before the best is refined to convergence."""
+
+PROBES = 3
+"""Starts probed: the best of each kind (affine factorisation per depth ordering, linear)."""
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """First-order uncertainty of the refined parameters (from the Jacobian at the optimum).
+
+    Attributes:
+        noise_px: the pixel noise estimated from the refined residual, per coordinate,
+            ``sqrt(Σ r² / (m - d))`` (m residuals, d free parameters).
+        desired_std_px: (N,) per feature of the reprojected desired image, the RMS over
+            u and v of the standard deviation, px.
+        plan_covariance: covariance of what ``plan`` reads, in the order of
+            :data:`PLAN_PARAMETER_LAYOUT`, pixels (G01, g0, g01 as in the params file).
+    """
+
+    noise_px: float
+    desired_std_px: np.ndarray
+    plan_covariance: np.ndarray
+
+
+PLAN_PARAMETER_LAYOUT = (
+    "G01 (9, row-major), g0 (3), g01 (3), initial_depths (N), initial_points (2N: u, v per "
+    "feature), desired_points (2N)"
+)
+
+
+def plan_parameters(rec: ProjectiveReconstruction) -> np.ndarray:
+    """The vector of everything ``plan`` reads, in :data:`PLAN_PARAMETER_LAYOUT` order."""
+    return np.concatenate(
+        [
+            rec.G01.ravel(),
+            rec.g0,
+            rec.g01,
+            rec.initial_depths,
+            rec.initial_points.ravel(),
+            rec.desired_points.ravel(),
+        ]
+    )
+
+
+def _uncertainty(
+    problem: _Problem,
+    x: np.ndarray,
+    rec: ProjectiveReconstruction,
+    fits: dict[str, LinearFit],
+) -> Uncertainty:
+    """First-order propagation of the pixel noise through the optimum (see :class:`Uncertainty`).
+
+    At the optimum ``Jᵀ r = 0``; moving the observations by ``δ`` moves the parameters
+    by ``J⁺ δ``. ``plan``'s parameters are functions of the model (central differences)
+    and, for the observed initial and desired points, of the observations themselves.
+    """
+    J = problem.jacobian(x)
+    m = J.shape[0] - problem.gauge_rows
+    r = problem.residuals(x)[:m]
+    free = problem.size - problem.gauge_rows - (0 if problem.rot_roles else 1)
+    noise = float(np.sqrt(np.sum(r**2) / max(m - free, 1)))
+    J_pinv = np.linalg.pinv(J, rcond=1e-12)[:, :m]  # d x / d observations (pixels)
+    n = problem.n
+    k_desired = problem.roles.index("desired")
+    J_desired = J[2 * n * k_desired : 2 * n * (k_desired + 1)]
+    cov_desired = noise**2 * (J_desired @ J_pinv) @ (J_desired @ J_pinv).T
+    desired_std = np.sqrt(np.diag(cov_desired).reshape(n, 2).mean(axis=1))
+
+    def model_part(xv: np.ndarray) -> np.ndarray:
+        refined = projective_parameters(problem.unpack(xv), rec, fits)
+        parts = [refined.G01.ravel(), refined.g0, refined.g01, refined.initial_depths]
+        return np.concatenate(parts)
+
+    base = model_part(x)
+    D_model = np.empty((len(base), problem.size))
+    for j in range(problem.size):
+        h = 1e-6 * max(1.0, abs(float(x[j])))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        D_model[:, j] = (model_part(xp) - model_part(xm)) / (2 * h)
+    D = np.zeros((len(base) + 4 * n, m))
+    D[: len(base)] = D_model @ J_pinv
+    k_initial = problem.roles.index("initial")
+    D[len(base) + np.arange(2 * n), 2 * n * k_initial + np.arange(2 * n)] = 1.0
+    D[len(base) + 2 * n + np.arange(2 * n), 2 * n * k_desired + np.arange(2 * n)] = 1.0
+    return Uncertainty(
+        noise_px=noise, desired_std_px=desired_std, plan_covariance=noise**2 * D @ D.T
+    )
+
+
+@dataclass(frozen=True)
+class RefinementReport:
+    """How the refinement went. Residuals are pixel reprojection errors over all images."""
+
+    roles: tuple[str, ...]
+    initial_rms_px: float
+    final_rms_px: float
+    image_rms_px: dict[str, float]
+    evaluations: int
+    iterations: int
+    status: int
+    message: str
+    intrinsics: np.ndarray | None
+    """``K`` (pixels, ``K33 = 1``) when the learning motions fix it (a learning rotation)."""
+    start: str = "linear"
+    """Which start won: ``linear`` (§2.1–2.3) or ``affine`` (factorisation of all images)."""
+    linear_refusal: str | None = None
+    """Why the linear method refused these images (the refinement started elsewhere)."""
+    uncertainty: Uncertainty | None = None
+
+
+def _least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> OptimizeResult:
+    with np.errstate(all="ignore"):
+        return least_squares(
+            problem.residuals,
+            x0,
+            jac=problem.jacobian,
+            method="lm",
+            x_scale="jac",
+            ftol=TOLERANCE,
+            xtol=TOLERANCE,
+            gtol=TOLERANCE,
+            max_nfev=evaluations,
+        )
+
+
+def _starts(
+    px: dict[str, np.ndarray], T: np.ndarray, rec: ProjectiveReconstruction | None
+) -> list[tuple[str, RigidModel]]:
+    """The competing starts: the best affine model of each depth ordering, and the linear one."""
+    p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
+    starts: list[tuple[str, RigidModel]] = []
+    affine = affine_models(p)
+    by_rms = sorted(range(len(affine)), key=lambda k: _model_rms(affine[k], p))
+    seen_flips: set[int] = set()
+    for k in by_rms:
+        flip = k // len(AFFINE_DISTANCES) % 2
+        if flip not in seen_flips:
+            seen_flips.add(flip)
+            starts.append(("affine", affine[k]))
+    if rec is not None:
+        with contextlib.suppress(DegenerateGeometryError):
+            starts.append(("linear", initial_model(px, rec)))
+    return [(kind, gauged(model)) for kind, model in starts]
+
+
+def _refine(
+    ids: np.ndarray,
+    px: dict[str, np.ndarray],
+    skeleton: ProjectiveReconstruction,
+    linear: ProjectiveReconstruction | None,
+    max_evaluations: int | None,
+    linear_refusal: str | None = None,
+) -> tuple[ProjectiveReconstruction, RefinementReport, RigidModel]:
+    """Probe every start, refine the best to convergence, map back to eq. (10)."""
+    T = skeleton.normalisation
+    starts = _starts(px, T, linear)
+    if not starts:
+        msg = (
+            "the learning images fit no camera (neither the affine factorisation nor the linear "
+            "method gives a positive definite metric); check the ids and the learning motions"
+        )
+        raise DegenerateGeometryError(msg)
+    budget = MAX_EVALUATIONS if max_evaluations is None else max_evaluations
+    probes = []
+    for kind, model0 in starts:
+        problem = _Problem(px, T, model0)
+        x0 = problem.pack(model0)
+        initial = _rms(problem.image_residuals(model0))
+        result = _least_squares(problem, x0, min(PROBE_EVALUATIONS, budget))
+        final = _rms(problem.image_residuals(problem.unpack(result.x)))
+        probes.append((final if np.isfinite(final) else np.inf, kind, problem, result, initial))
+    final_rms, kind, problem, result, initial_rms = min(probes, key=lambda pr: pr[0])
+    used = sum(pr[3].nfev for pr in probes)
+    if result.status == 0 and budget > PROBE_EVALUATIONS:
+        result = _least_squares(problem, result.x, budget - PROBE_EVALUATIONS)
+        used += int(result.nfev)
+    model = problem.unpack(result.x)
+    final = problem.image_residuals(model)
+    final_rms = _rms(final)
+    if result.status <= 0 or not np.isfinite(final_rms):
+        msg = (
+            f"refinement did not converge in {used} evaluations (reprojection RMS "
+            f"{initial_rms:.3g} -> {final_rms:.3g} px: {result.message})"
+        )
+        raise StageError(msg, remedy=Remedy.linear)
+    fits = {role: LinearFit(np.zeros(0), np.linalg.norm(r, axis=1)) for role, r in final.items()}
+    refined = projective_parameters(model, skeleton, fits)
+    if linear is None:  # no linear diagnostics: the refined residuals stand in
+        refined = replace(refined, fits=fits)
+    K = None
+    if model.rotations:
+        K = np.linalg.inv(T) @ model.M
+    report = RefinementReport(
+        roles=problem.roles,
+        initial_rms_px=initial_rms,
+        final_rms_px=final_rms,
+        image_rms_px={
+            role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()
+        },
+        evaluations=used,
+        iterations=int(result.njev or 0),
+        status=int(result.status),
+        message=str(result.message),
+        intrinsics=K,
+        start=kind,
+        linear_refusal=linear_refusal,
+        uncertainty=_uncertainty(problem, result.x, skeleton, fits),
+    )
+    return refined, report, model
+
 
 def refine_reconstruction(
     ids: np.ndarray,
@@ -639,6 +1031,9 @@ def refine_reconstruction(
     max_evaluations: int | None = None,
 ) -> tuple[ProjectiveReconstruction, RefinementReport]:
     """Maximum-likelihood refinement of a linear reconstruction (same centre, same semantics).
+
+    The linear solution is one start; affine factorisations of all images are the
+    others (:func:`affine_models`); the best after a short probe is refined.
 
     Args:
         ids: (N,) feature ids, as in ``rec.ids``.
@@ -653,7 +1048,7 @@ def refine_reconstruction(
 
     Raises:
         InputError: ids or images do not match the reconstruction.
-        DegenerateGeometryError: the linear solution fits no camera.
+        DegenerateGeometryError: the images fit no camera.
         StageError: no convergence within ``max_evaluations``, or a degenerate result.
     """
     if not np.array_equal(np.asarray(ids), rec.ids):
@@ -663,47 +1058,132 @@ def refine_reconstruction(
     if missing := sorted(needed - set(px)):
         msg = f"refinement: images {missing} missing"
         raise InputError(msg)
-    model0 = initial_model(px, rec)
-    problem = _Problem(px, rec.normalisation, model0)
-    x0 = problem.pack(model0)
-    with np.errstate(all="ignore"):
-        initial = problem.image_residuals(model0)
-        result = least_squares(
-            problem.residuals,
-            x0,
-            jac=problem.jacobian,
-            method="lm",
-            x_scale="jac",
-            ftol=TOLERANCE,
-            xtol=TOLERANCE,
-            gtol=TOLERANCE,
-            max_nfev=MAX_EVALUATIONS if max_evaluations is None else max_evaluations,
-        )
-    model = problem.unpack(result.x)
-    final = problem.image_residuals(model)
-    initial_rms, final_rms = _rms(initial), _rms(final)
-    if result.status <= 0 or not np.isfinite(final_rms):
-        msg = (
-            f"refinement did not converge in {result.nfev} evaluations (reprojection RMS "
-            f"{initial_rms:.3g} -> {final_rms:.3g} px: {result.message})"
-        )
-        raise StageError(msg, remedy=Remedy.linear)
-    refined = projective_parameters(model, rec)
-    K = None
-    if model.rotations:
-        T_inv = np.linalg.inv(rec.normalisation)
-        K = T_inv @ model.M
-    report = RefinementReport(
-        roles=problem.roles,
-        initial_rms_px=initial_rms,
-        final_rms_px=final_rms,
-        image_rms_px={
-            role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()
-        },
-        evaluations=int(result.nfev),
-        iterations=int(result.njev or 0),
-        status=int(result.status),
-        message=str(result.message),
-        intrinsics=K,
-    )
+    refined, report, _ = _refine(ids, px, rec, rec, max_evaluations)
     return refined, report
+
+
+def refined_reconstruction(
+    images: dict[str, dict[int, tuple[float, float]]],
+    center: Center,
+    max_evaluations: int | None = None,
+) -> tuple[ProjectiveReconstruction, RefinementReport]:
+    """The refined reconstruction: the maximum-likelihood rigid model of all learning images.
+
+    Does not depend on the linear method: when it refuses for conditioning
+    (:class:`ConditioningError`: depths of mixed sign, a ``G01`` without a geodesic, ...)
+    the refinement starts from the affine factorisation alone and the geometry is
+    checked from the refined fit instead (:func:`check_refined_geometry`). Genuine
+    degeneracy (too few features, exact rank loss, exactly coplanar features, a rotation
+    under 1°) is refused as by :func:`reconstruct`.
+
+    Raises:
+        InputError, DegenerateGeometryError: bad or degenerate images.
+        StageError: no convergence.
+    """
+    ids, needed = checked_images(images, center)
+    px = usable_images(images, ids)
+    linear: ProjectiveReconstruction | None = None
+    refusal = None
+    try:
+        linear = reconstruct(images, center)
+    except ConditioningError as err:
+        refusal = err.message
+    if linear is not None:
+        skeleton = linear
+    else:
+        T = normalising_similarity(np.vstack(list(needed.values())))
+        skeleton = ProjectiveReconstruction(
+            ids=ids,
+            center=center,
+            initial_points=needed["initial"],
+            desired_points=needed["desired"],
+            initial_depths=np.ones(len(ids)),
+            desired_depths=np.ones(len(ids)),
+            G01=np.eye(3),
+            g0=np.zeros(3),
+            g01=np.zeros(3),
+            normalisation=T,
+            rotation_angle_rad=0.0,
+            G01_eigenvalues=np.ones(3, dtype=complex),
+            fits={},
+        )
+    refined, report, model = _refine(ids, px, skeleton, linear, max_evaluations, refusal)
+    axes = check_refined_geometry(px, model, report, center)
+    if linear is None or axes is not None:
+        refined = replace(refined, axes_min_eigenvalue=axes)
+    return refined, report
+
+
+def check_refined_geometry(
+    px: dict[str, np.ndarray], model: RigidModel, report: RefinementReport, center: Center
+) -> float | None:
+    """The degeneracy checks of :func:`reconstruct`, decided from the refined fit.
+
+    The per-image refined RMS is the noise estimate that the linear checks took from
+    their own (noise-sensitive) fits: a learning motion must move the features
+    ``MIN_SIGNAL_TO_RESIDUAL`` times it, a rotation be at least ``MIN_ROTATION_DEG``,
+    and features count as coplanar when one homography explains every image from the
+    initial one as well as the rigid model does. For the ``origin`` centre the refined
+    rotation axes (metric: the refined frame is camera-aligned) must be
+    ``MIN_AXES_ANGLE_DEG`` apart; returns ``1 - |cos|`` of their angle then.
+
+    Raises:
+        DegenerateGeometryError: naming the image and what to change.
+    """
+    Y = model.Y - model.Y.mean(axis=0)
+    spread = np.linalg.svd(Y, compute_uv=False)
+    if spread[-1] / spread[0] < COPLANAR_TOL:
+        msg = (
+            f"features are coplanar (smallest spread {spread[-1] / spread[0]:.2g} of the "
+            "largest in the refined structure); use a non-coplanar set of at least 6 features"
+        )
+        raise DegenerateGeometryError(msg)
+    rms = report.image_rms_px
+    p0 = px["initial"]
+    motions = [("translated", "translation")] + [(r, "rotation") for r in model.rotations]
+    for role, motion in motions:
+        moved = float(np.sqrt(np.mean(np.sum((px[role] - p0) ** 2, axis=1))))
+        if moved < MIN_SIGNAL_TO_RESIDUAL * rms[role]:
+            msg = (
+                f"{role}: a pure {motion} explains the motion of the features ({moved:.3g} px "
+                f"RMS) only to {rms[role]:.3g} px (refined fit); make the learning {motion} "
+                f"larger (and pure) between the initial and {role} images"
+            )
+            raise DegenerateGeometryError(msg)
+    for role, R_r in model.rotations.items():
+        angle = float(np.degrees(np.linalg.norm(_rotvec(R_r))))
+        if angle < MIN_ROTATION_DEG:
+            msg = (
+                f"{role}: the learning rotation of {angle:.3g} deg (refined) is too small to "
+                f"define an axis; rotate the end-effector by more than {MIN_ROTATION_DEG:g} deg "
+                "(20-40 deg works well)"
+            )
+            raise DegenerateGeometryError(msg, remedy=Remedy.centroid_center)
+    others = [r for r in model_roles(px) if r != "initial"]
+    homography = {r: homography_residual_px(p0, px[r]) for r in others}
+    if all(homography[r] < COPLANAR_RESIDUAL_RATIO * rms[r] for r in others):
+        worst = max(others, key=lambda r: homography[r] / max(rms[r], 1e-300))
+        msg = (
+            f"features look coplanar: one homography maps initial onto every other image as "
+            f"well as the rigid model ({worst}: {homography[worst]:.3g} vs {rms[worst]:.3g} px "
+            "RMS); use a non-coplanar set of at least 6 features"
+        )
+        raise DegenerateGeometryError(msg)
+    if center != "origin" or len(model.rotations) < 2:
+        return None
+    a, b = (_rotvec(model.rotations[r]) for r in ROTATION_ROLES)
+    cos = abs(float(a @ b) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-300))
+    lam = 1.0 - cos
+    if lam < 1 - np.cos(np.radians(MIN_AXES_ANGLE_DEG)):
+        angle = float(np.degrees(np.arccos(min(cos, 1.0))))
+        msg = (
+            f"rotated2: its axis is {angle:.2g} deg from the axis of rotated (refined); rotate "
+            f"about an axis at least {MIN_AXES_ANGLE_DEG:g} deg away (ideally perpendicular)"
+        )
+        raise DegenerateGeometryError(msg)
+    return lam
+
+
+def model_roles(px: dict[str, np.ndarray]) -> list[str]:
+    """The learning roles present, in the refinement's order."""
+    return [r for r in LEARNING_ROLES if r in px]

@@ -30,6 +30,10 @@ class Inverse(StrEnum):
     pinv = "pinv"
 
 
+SINGULAR_RCOND = 1e-6
+"""Relative singular-value cut of the pseudo-inverse used where ``JᵀJ + μ²I`` is singular."""
+
+
 StopReason = Literal["converged", "iteration_cap", "stalled", "diverged"]
 
 
@@ -55,6 +59,14 @@ class ServoSettings:
             largest component is below this (rad) means the error has reached its least-
             squares minimum (``Jᵀ f̃ ≈ 0``): the desired image is not exactly reachable, as
             with noisy learned images. The run then counts as converged there.
+
+    "As close as it can get" (every reference): the controller's own prediction of the
+    error it can still remove, ``‖J (JᵀJ + μ²I)⁻¹ Jᵀ f̃‖`` (``J J⁺ f̃`` for ``pinv``), is the
+    reducible error; the rest is orthogonal to every feature motion the robot can make
+    (noise in the planned image). A reference counts as reached when the error or the
+    reducible error falls below its threshold (``threshold_px``; ``final_threshold_px``
+    for the last): on exact references the two agree, on noisy ones the robot stops at
+    the least-squares minimum instead of stalling.
     """
 
     gain: float = 20.0
@@ -165,6 +177,12 @@ class ServoRun:
         stop_detail: one sentence saying where and why.
         reference_reached: the last reference whose threshold was met (-1: none).
         wall_time_s: the loop alone, s.
+        references_at_minimum: references left at their least-squares minimum (the
+            reducible error below the threshold, the error itself above it).
+        largest_minimum_error_px: the largest error remaining at such a switch (0: none).
+        first_reference: the reference regulated first (never step 0 when there are more).
+        singular_steps: iterations where ``JᵀJ + μ²I`` was singular (damping 0 at a
+            singular pose) and the truncated pseudo-inverse was used instead.
     """
 
     time: np.ndarray
@@ -178,6 +196,10 @@ class ServoRun:
     stop_detail: str
     reference_reached: int
     wall_time_s: float
+    references_at_minimum: int = 0
+    largest_minimum_error_px: float = 0.0
+    first_reference: int = 0
+    singular_steps: int = 0
 
     @property
     def iterations(self) -> int:
@@ -199,11 +221,13 @@ def servo(
 ) -> ServoRun:
     """Regulate the features through ``references`` with ``q̇ = -λ J⁺ f̃`` (eq. 45/46).
 
-    The reference nearest the start image is regulated first; whenever the error falls
-    below ``threshold_px`` the next one is taken (§4), and the run converges when the
-    last is within ``final_threshold_px``. It stops early when the error to the
-    current reference stalls, or when a feature leaves the front of the camera or the
-    numbers stop being finite.
+    The reference nearest the start image is regulated first, but never step 0 (the
+    image the robot already shows: from noisy learned images it is not exactly
+    reproducible); whenever the error or the reducible error (see
+    :class:`ServoSettings`) falls below ``threshold_px`` the next one is taken (§4), and
+    the run converges when the last is within ``final_threshold_px`` the same way. It
+    stops early when the error to the current reference stalls, or when a feature
+    leaves the front of the camera or the numbers stop being finite.
 
     Args:
         plant: the simulated robot and camera.
@@ -252,6 +276,7 @@ def servo(
     reached = -1
     best = math.inf
     best_at = 0
+    at_minimum, minimum_error, first, singular = 0, 0.0, 0, 0
     reason: StopReason = "iteration_cap"
     detail = ""
     k = 0
@@ -268,7 +293,7 @@ def servo(
         uv = p1z[:, :2]
         f = uv.reshape(-1)
         if ref < 0:
-            ref = nearest_reference(f, refs)
+            ref = first = max(nearest_reference(f, refs), min(1, last))
         e = f - refs[ref]
         err = math.sqrt(float(e @ e))
         if not math.isfinite(err):
@@ -319,9 +344,30 @@ def servo(
             dq = np.linalg.pinv(J) @ e
         else:
             _, dq, info = dposv(J.T @ J + D, J.T @ e)
-            if info != 0:
-                reason, detail = "diverged", f"singular damped system at iteration {k}"
+            if info != 0:  # μ = 0 at a singular pose: the truncated pseudo-inverse
+                dq = np.linalg.lstsq(J, e, rcond=SINGULAR_RCOND)[0]
+                singular += 1
+        if not np.all(np.isfinite(dq)):
+            reason, detail = "diverged", f"joint update not finite at iteration {k}"
+            break
+        reducible = math.sqrt(float(np.sum((J @ dq) ** 2)))
+        if reducible < (thr_last if ref == last else thr):  # err is above it here
+            # the least-squares minimum of this reference: as close as the robot can get
+            at_minimum += 1
+            minimum_error = max(minimum_error, err)
+            reached = ref
+            if ref == last:
+                reason = "converged"
+                detail = (
+                    f"reached the least-squares minimum of the last reference ({last}) after "
+                    f"{k} iterations: {err:.3g} px remain, of which {reducible:.2g} px "
+                    "reducible (the desired image is not exactly reachable, e.g. noise in "
+                    "the learned images)"
+                )
                 break
+            ref += 1
+            best, best_at = math.inf, k
+            continue
         dq *= -gain_dt
         if max_step is not None:
             big = float(np.abs(dq).max())
@@ -352,6 +398,10 @@ def servo(
         stop_detail=detail,
         reference_reached=reached,
         wall_time_s=wall,
+        references_at_minimum=at_minimum,
+        largest_minimum_error_px=minimum_error,
+        first_reference=first,
+        singular_steps=singular,
     )
 
 

@@ -17,6 +17,22 @@ if TYPE_CHECKING:
 Complex = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[re, im]")]
 
 
+MODULUS_TOLERANCE = 0.05
+"""|modulus - 1| of G01's complex eigenvalues above which the fit is not a rotation."""
+
+NOISE_WARNING_PX = 3.0
+"""A refined noise estimate above this (px per coordinate) means the model does not fit."""
+
+IMAGE_RMS_RATIO = 2.5
+"""One image fitting this many times worse than the whole refined fit is suspect."""
+
+
+def complex_modulus(eig: np.ndarray) -> float | None:
+    """Modulus of the complex pair among three eigenvalues (None when all are real)."""
+    pair = eig[np.abs(eig.imag) > 1e-12 * np.abs(eig).max()]
+    return float(np.abs(pair).mean()) if len(pair) else None
+
+
 class FitReport(Model):
     """One linear system: its singular values and the reprojection residual of its fit."""
 
@@ -60,10 +76,40 @@ class RefinementReport(Model):
     intrinsics: Matrix3 | None = Field(
         None, description="estimated K, pixels (when a learning rotation fixes it)"
     )
+    start: Literal["linear", "affine"] = Field(
+        "linear",
+        description="the start that won: the linear solution (§2.1-2.3) or the affine "
+        "factorisation of all learning images",
+    )
+    linear_refusal: str | None = Field(
+        None, description="why the linear method refused these images (the refinement did not)"
+    )
+    noise_estimate_px: FiniteFloat | None = Field(
+        None,
+        ge=0,
+        description="pixel noise per coordinate estimated from the refined residual, "
+        "sqrt(sum r^2 / (residuals - free parameters))",
+    )
+    desired_std_px: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] | None = Field(
+        None,
+        description="per feature (ids order): standard deviation of the reprojected desired "
+        "image, RMS over u and v, px (first order, from the Jacobian at the optimum)",
+    )
+    plan_covariance: list[list[FiniteFloat]] | None = Field(
+        None,
+        description="covariance of what plan reads, in the order of plan_parameter_layout "
+        "(first order, from the Jacobian at the optimum)",
+    )
+    plan_parameter_layout: str | None = Field(
+        None, description="the order of plan_covariance's rows and columns"
+    )
 
     @classmethod
     def of(cls, report: refinement.RefinementReport) -> RefinementReport:
         """From the core's report."""
+        from vplan_cli.core.refinement import PLAN_PARAMETER_LAYOUT
+
+        u = report.uncertainty
         return cls(
             roles=list(report.roles),
             initial_rms_px=report.initial_rms_px,
@@ -74,7 +120,22 @@ class RefinementReport(Model):
             status=report.status,
             message=report.message,
             intrinsics=None if report.intrinsics is None else report.intrinsics.tolist(),
+            start="affine" if report.start == "affine" else "linear",
+            linear_refusal=report.linear_refusal,
+            noise_estimate_px=None if u is None else u.noise_px,
+            desired_std_px=None if u is None else u.desired_std_px.tolist(),
+            plan_covariance=None if u is None else u.plan_covariance.tolist(),
+            plan_parameter_layout=None if u is None else PLAN_PARAMETER_LAYOUT,
         )
+
+    def plan_covariance_array(self, n: int) -> np.ndarray | None:
+        """``plan_covariance`` as an array, when present and of the size for ``n`` features."""
+        if self.plan_covariance is None:
+            return None
+        C = np.asarray(self.plan_covariance, dtype=float)
+        if C.shape != (15 + 5 * n, 15 + 5 * n):
+            return None
+        return C
 
 
 class Params(Model):
@@ -103,6 +164,11 @@ class Params(Model):
     fits: dict[str, FitReport]
     rotations: dict[str, RotationReport] = Field(default_factory=dict)
     axes_min_eigenvalue: FiniteFloat | None = None
+    G01_complex_modulus: FiniteFloat | None = Field(
+        None,
+        description="modulus of G01's complex eigenvalue pair (1 for a rotation, eq. 27); "
+        "far from 1 the linear fit does not match a rigid motion",
+    )
     refined: bool = Field(False, description="refined by maximum likelihood (--refine)")
     refinement: RefinementReport | None = Field(None, description="present when refined")
     image_size: ImageSize | None = Field(
@@ -111,6 +177,13 @@ class Params(Model):
 
     @model_validator(mode="after")
     def _lengths(self) -> Params:
+        if (
+            self.refinement is not None
+            and self.refinement.desired_std_px is not None
+            and len(self.refinement.desired_std_px) != len(self.ids)
+        ):
+            msg = "refinement.desired_std_px must have one entry per id"
+            raise ValueError(msg)
         n = len(self.ids)
         for name in ("initial_points", "desired_points", "initial_depths", "desired_depths"):
             if len(getattr(self, name)) != n:
@@ -152,7 +225,41 @@ class Params(Model):
                 for role, est in rec.rotations.items()
             },
             axes_min_eigenvalue=rec.axes_min_eigenvalue,
+            G01_complex_modulus=complex_modulus(rec.G01_eigenvalues),
         )
+
+    def fit_warnings(self) -> list[str]:
+        """Warnings when the diagnostics say the model does not fit the images.
+
+        ``G01``'s complex eigenvalues must have modulus 1 (a rotation, eq. 27): off by more
+        than ``MODULUS_TOLERANCE`` the linear fit is not a rigid motion. Refined: a noise
+        estimate above ``NOISE_WARNING_PX`` (no feature detector is that poor), or one
+        image fitting ``IMAGE_RMS_RATIO`` times worse than all of them together.
+        """
+        out = []
+        m = self.G01_complex_modulus
+        if m is not None and abs(m - 1.0) > MODULUS_TOLERANCE:
+            out.append(
+                f"G01's complex eigenvalues have modulus {m:.4g}, not 1 as for a rotation: the "
+                "fit is not a rigid motion (pixel noise, or learning motions that are not pure)"
+            )
+        r = self.refinement
+        if r is None:
+            return out
+        if r.noise_estimate_px is not None and r.noise_estimate_px > NOISE_WARNING_PX:
+            out.append(
+                f"the refined fit leaves a noise estimate of {r.noise_estimate_px:.3g} px per "
+                "coordinate: the rigid model does not fit (mismatched ids, lens distortion, or "
+                "learning motions that are not pure)"
+            )
+        for role, rms in r.image_rms_px.items():
+            if rms > IMAGE_RMS_RATIO * r.final_rms_px and rms > 0.5 * NOISE_WARNING_PX:
+                out.append(
+                    f"images.{role} fits the rigid model to {rms:.3g} px RMS, "
+                    f"{rms / r.final_rms_px:.2g} x the whole fit: is it the pure motion its "
+                    "role says?"
+                )
+        return out
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The quantities :func:`plan_image_trajectory` needs, as arrays."""

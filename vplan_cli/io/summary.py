@@ -28,6 +28,12 @@ class ControllerReport(Model):
     max_iterations: int
     stall_window: int
     stall_ratio: FiniteFloat
+    reference_rule: str = Field(
+        "error or reducible error below the threshold",
+        description="when a reference counts as reached: its error, or the error the "
+        "controller can still remove (‖J J⁺ f̃‖, the rest being irreducible: the least-squares "
+        "minimum), below threshold_px (final_threshold_px for the last)",
+    )
 
 
 class EstimateReport(Model):
@@ -63,6 +69,24 @@ class Summary(Model):
     final_rotation_error_rad: FiniteFloat = Field(description="against the scene's desired pose")
     reference_count: int = Field(description="references in the trajectory (steps 0..N+1)")
     reference_reached: int = Field(description="last reference whose threshold was met (-1: none)")
+    first_reference: int = Field(
+        0, description="the reference regulated first: the nearest to the start image, never step 0"
+    )
+    references_at_minimum: int = Field(
+        0,
+        ge=0,
+        description="references left at their least-squares minimum (error above the "
+        "threshold, reducible error below it)",
+    )
+    largest_minimum_error_px: FiniteFloat = Field(
+        0.0, ge=0, description="the largest error remaining at such a reference, px"
+    )
+    singular_steps: int = Field(
+        0,
+        ge=0,
+        description="iterations where J^T J + mu^2 I was singular (damping 0 at a "
+        "singular pose): the truncated pseudo-inverse was used",
+    )
     reference_at_stop: int = Field(description="the reference being regulated when the run stopped")
     final_reference_error_px: FiniteFloat = Field(description="error against reference_at_stop")
     joint_min: JointList = Field(description="rad, whole run")

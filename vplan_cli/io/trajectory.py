@@ -1,4 +1,4 @@
-"""The trajectory CSV: one row per (step, feature), columns ``step,sigma,id,u,v,depth``."""
+"""The trajectory CSV: one row per (step, feature), columns ``step,sigma,id,u,v,depth[,std_px]``."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from vplan_cli.io.files import atomic_output
 
 REQUIRED_COLUMNS = ("step", "sigma", "id", "u", "v")
 COLUMNS = (*REQUIRED_COLUMNS, "depth")
+OPTIONAL_COLUMNS = ("depth", "std_px")
 
 
 class TrajectoryRow(Model):
@@ -27,6 +28,12 @@ class TrajectoryRow(Model):
     u: FiniteFloat = Field(description="pixels")
     v: FiniteFloat = Field(description="pixels")
     depth: FiniteFloat | None = Field(None, description="scaled depth z (mean initial depth 1)")
+    std_px: FiniteFloat | None = Field(
+        None,
+        ge=0,
+        description="first-order standard deviation of (u, v), RMS over the two, px (plans "
+        "from a refined params file)",
+    )
 
 
 @dataclass(frozen=True)
@@ -37,6 +44,7 @@ class Trajectory:
     ids: np.ndarray
     uv: np.ndarray
     depths: np.ndarray | None = None
+    std_px: np.ndarray | None = None
 
 
 def write_trajectory(path: Path, traj: Trajectory) -> None:
@@ -45,7 +53,10 @@ def write_trajectory(path: Path, traj: Trajectory) -> None:
     try:
         with atomic_output(path) as handle:
             writer = csv.writer(handle, lineterminator="\n")
-            writer.writerow(COLUMNS if traj.depths is not None else REQUIRED_COLUMNS)
+            header = list(COLUMNS if traj.depths is not None else REQUIRED_COLUMNS)
+            if traj.std_px is not None:
+                header.append("std_px")
+            writer.writerow(header)
             for s in range(S):
                 for i in range(N):
                     row = [
@@ -57,6 +68,8 @@ def write_trajectory(path: Path, traj: Trajectory) -> None:
                     ]
                     if traj.depths is not None:
                         row.append(repr(float(traj.depths[s, i])))
+                    if traj.std_px is not None:
+                        row.append(repr(float(traj.std_px[s, i])))
                     writer.writerow(row)
     except OSError as err:
         raise StageError(f"cannot write: {err.strerror}", path) from None
@@ -83,14 +96,16 @@ def read_trajectory(path: Path) -> Trajectory:
         raise InputError(f"header: missing column(s) {', '.join(missing)}", path)
     col = {name: header.index(name) for name in header}
     has_depth = "depth" in col
-    records: list[tuple[int, float, int, float, float, float]] = []
+    has_std = "std_px" in col
+    optional = (*(("depth",) if has_depth else ()), *(("std_px",) if has_std else ()))
+    records: list[tuple[int, float, int, float, float, float, float]] = []
     for lineno, row in enumerate(rows[1:], start=2):
         if not row:
             continue
         if len(row) < len(header):
             raise InputError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
         values: dict[str, float] = {}
-        for name in (*REQUIRED_COLUMNS, *(("depth",) if has_depth else ())):
+        for name in (*REQUIRED_COLUMNS, *optional):
             text = row[col[name]].strip()
             try:
                 number = int(text) if name in ("step", "id") else float(text)
@@ -107,6 +122,7 @@ def read_trajectory(path: Path) -> Trajectory:
                 values["u"],
                 values["v"],
                 values.get("depth", math.nan),
+                values.get("std_px", math.nan),
             )
         )
     if not records:
@@ -122,7 +138,7 @@ def read_trajectory(path: Path) -> Trajectory:
             f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)", path
         )
     order = np.lexsort((arr[:, 2], arr[:, 0]))
-    arr = arr[order].reshape(S, N, 6)
+    arr = arr[order].reshape(S, N, 7)
     if not np.all(arr[:, :, 2] == ids[None, :]):
         raise InputError("id: every step must list the same ids once each", path)
     sig = arr[:, :, 1]
@@ -135,4 +151,5 @@ def read_trajectory(path: Path) -> Trajectory:
         ids=ids,
         uv=arr[:, :, 3:5].copy(),
         depths=arr[:, :, 5].copy() if has_depth else None,
+        std_px=arr[:, :, 6].copy() if has_std else None,
     )

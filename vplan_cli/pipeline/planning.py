@@ -28,14 +28,28 @@ def plan(params: Params, points: int) -> Trajectory:
 
     Raises:
         InputError: ``points`` negative.
-        DegenerateGeometryError: the geodesic of ``G01`` does not exist (θ near π).
+        DegenerateGeometryError: the geodesic of ``G01`` does not exist (θ near π), or a
+            waypoint puts a feature behind the camera.
+
+    With a refined params file (it records the covariance of what ``plan`` reads) the
+    trajectory carries ``std_px``, each planned point's first-order standard deviation.
     """
     from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
 
     sigmas = sigmas_for(points)
-    planned = plan_image_trajectory(sigmas=sigmas, **params.arrays())
+    ids = np.asarray(params.ids)
+    arrays = params.arrays()
+    planned = plan_image_trajectory(sigmas=sigmas, ids=ids, center=params.center, **arrays)
+    std = None
+    covariance = (
+        None if params.refinement is None else params.refinement.plan_covariance_array(len(ids))
+    )
+    if covariance is not None:
+        from vplan_cli.core.planning import plan_std_px
+
+        std = plan_std_px(sigmas=sigmas, covariance=covariance, **arrays)
     return Trajectory(
-        sigmas=sigmas, ids=np.asarray(params.ids), uv=planned[..., :2], depths=planned[..., 2]
+        sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2], std_px=std
     )
 
 

@@ -19,21 +19,23 @@ def reconstruct(
         center: the point of the end-effector moved in a straight line (see
             :func:`vplan_cli.core.reconstruction.reconstruct`).
         refine: refine by maximum likelihood (pixel reprojection error in every image);
-            the params then carry the refinement report.
+            the params then carry the refinement report. It does not need the linear
+            method to succeed: where that refuses for conditioning (pixel noise) the
+            refinement starts from an affine factorisation and re-checks the geometry.
 
     Raises:
         InputError: a needed image is missing, the ids differ, or the geometry is degenerate.
         StageError: the refinement did not converge.
     """
-    from vplan_cli.core.reconstruction import reconstruct as linear
-
     images = {role: img.as_dict() for role, img in features.roles().items()}
-    rec = linear(images, center)
     if not refine:
-        return Params.of(rec).model_copy(update={"image_size": features.image_size})
-    from vplan_cli.core.refinement import refine_reconstruction, usable_images
+        from vplan_cli.core.reconstruction import reconstruct as linear
 
-    rec, report = refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec)
+        rec = linear(images, center)
+        return Params.of(rec).model_copy(update={"image_size": features.image_size})
+    from vplan_cli.core.refinement import refined_reconstruction
+
+    rec, report = refined_reconstruction(images, center)
     return Params.of(rec).model_copy(
         update={
             "refined": True,
