@@ -169,7 +169,12 @@ PAPER_SCENE_FILE = Path(__file__).resolve().parents[1] / "data" / "scenes" / "pa
 
 def paper_scene() -> TrueScene:
     """The paper's scene (data/scenes/paper.json) in camera coordinates."""
-    scn = read_model(PAPER_SCENE_FILE, Scene)
+    return scene_from_file(PAPER_SCENE_FILE)
+
+
+def scene_from_file(path: Path) -> TrueScene:
+    """A scene file's ground truth in camera coordinates (features in the file's order)."""
+    scn = read_model(path, Scene)
     cTb = invert(scn.camera.pose.matrix())
     cT0, cT1 = cTb @ scn.initial_pose.matrix(), cTb @ scn.desired_pose.matrix()
     motions = learning_motions(scn)

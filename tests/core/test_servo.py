@@ -119,16 +119,33 @@ def test_estimated_jacobian_with_planned_depths_tolerates_calibration_errors() -
     assert np.all(np.abs(run.q) < math.pi)
 
 
-def test_an_unreachable_reference_stalls_and_says_where() -> None:
+def test_an_unreachable_reference_is_left_at_its_least_squares_minimum() -> None:
+    """A reference off the rigid motion (as from noisy learned images) does not stall the run:
+    the robot gets as close as it can (the reducible error falls below the threshold), the
+    summary counts it, and the run goes on to the goal."""
     uv, _ = planned(10)
     bad = uv.copy()
     bad[6, 0] += 40.0  # one point of reference 6 off the rigid motion
     run = servo(PLANT, Q0, bad, DEFAULT)
+    assert run.converged and run.reference_reached == 11
+    assert run.references_at_minimum == 1
+    assert 30.0 < run.largest_minimum_error_px < 45.0  # the irreducible part of the 40 px
+    ref6 = run.error_norm[run.reference_index == 6]
+    assert ref6.min() > 30.0  # never reached in the ordinary sense
+    exact = servo(PLANT, Q0, uv, DEFAULT)
+    assert exact.references_at_minimum == 0 and exact.first_reference == 1
+    dp = np.linalg.norm(run.poses[-1][:3, 3] - exact.poses[-1][:3, 3])
+    assert dp < 1e-4
+
+
+def test_a_reference_the_plant_cannot_approach_stalls_and_says_where() -> None:
+    """Stalling stays for a run that cannot make progress: here the features must leave
+    a reference that the robot is pinned against by a joint step limit of ~0."""
+    uv, _ = planned(10)
+    run = servo(PLANT, Q0, uv, ServoSettings(max_joint_step=1e-12, stall_window=50))
     assert not run.converged and run.stop_reason == "stalled"
-    assert run.reference_index[-1] == 6 and run.reference_reached == 5
-    assert "reference 6 of 0..11" in run.stop_detail
-    assert run.iterations < DEFAULT.max_iterations
-    assert run.error_norm[-1] > 10.0
+    assert "reference 1 of 0..11" in run.stop_detail
+    assert run.iterations < 1000
 
 
 def test_iteration_cap() -> None:

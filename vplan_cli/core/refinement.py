@@ -59,6 +59,7 @@ from vplan_cli.core.reconstruction import (
     checked_images,
     projective_motion,
     reconstruct,
+    required_roles,
     virtual_image_point,
 )
 from vplan_cli.core.roles import ROLES, ROTATION_ROLES
@@ -782,7 +783,8 @@ def projective_parameters(
             M, R_r, origin, Y, T, rec.rotations[role].fit if role in rec.rotations else fits[role]
         )
         for role, R_r in model.rotations.items()
-        if origin is not None and (role in rec.rotations or role in fits)
+        if origin is not None
+        and (role in rec.rotations or (role in fits and role in required_roles(rec.center)))
     }
     if rec.center == "centroid":
         g0 = M @ Y.mean(axis=0)
@@ -976,18 +978,22 @@ def _refine(
         )
         raise DegenerateGeometryError(msg)
     budget = MAX_EVALUATIONS if max_evaluations is None else max_evaluations
+    probe = PROBE_EVALUATIONS if budget > PROBE_EVALUATIONS * (len(starts) + 1) else 0
+    if not probe:  # too small a budget to probe: the start that reprojects best
+        p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
+        starts = [min(starts, key=lambda start: _model_rms(start[1], p))]
     probes = []
     for kind, model0 in starts:
         problem = _Problem(px, T, model0)
         x0 = problem.pack(model0)
         initial = _rms(problem.image_residuals(model0))
-        result = _least_squares(problem, x0, min(PROBE_EVALUATIONS, budget))
+        result = _least_squares(problem, x0, probe or budget)
         final = _rms(problem.image_residuals(problem.unpack(result.x)))
         probes.append((final if np.isfinite(final) else np.inf, kind, problem, result, initial))
     final_rms, kind, problem, result, initial_rms = min(probes, key=lambda pr: pr[0])
-    used = sum(pr[3].nfev for pr in probes)
-    if result.status == 0 and budget > PROBE_EVALUATIONS:
-        result = _least_squares(problem, result.x, budget - PROBE_EVALUATIONS)
+    used = sum(int(pr[3].nfev) for pr in probes)
+    if probe and result.status == 0:
+        result = _least_squares(problem, result.x, budget - used)
         used += int(result.nfev)
     model = problem.unpack(result.x)
     final = problem.image_residuals(model)
