@@ -73,7 +73,7 @@ from vplan_cli.errors import (
 
 LEARNING_ROLES = ROLES
 
-MAX_EVALUATIONS = 5000
+MAX_EVALUATIONS = 2000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
@@ -815,6 +815,17 @@ def projective_parameters(
 PROBE_EVALUATIONS = 60
 """Evaluations each competing start gets before the best is refined to convergence."""
 
+FLAT_EVALUATIONS = 200
+"""Evaluations past ``MAX_EVALUATIONS`` that decide whether the cost still moves."""
+
+FLAT_CHI2 = 1.0
+"""Past the cap, a cost that falls by less than this in chi-square units (the residual
+sum of squares over the noise variance it implies) over ``FLAT_EVALUATIONS`` counts as
+converged: the rest of the way lies inside the parameters' one-sigma confidence region."""
+
+FLAT_STATUS = 5
+"""``status`` reported for a cost accepted as flat (scipy's own statuses are 1-4)."""
+
 PROBES = 3
 """Starts probed: the best of each kind (affine factorisation per depth ordering, linear)."""
 
@@ -995,6 +1006,24 @@ def _refine(
     if probe and result.status == 0:
         result = _least_squares(problem, result.x, budget - used)
         used += int(result.nfev)
+    message = str(result.message)
+    if result.status == 0 and max_evaluations is None:
+        # Near-affine views leave a valley (focal length, distance, principal point)
+        # along which the cost falls by ever smaller amounts: accept a cost that no
+        # longer moves, rather than refusing data that the rigid model explains.
+        more = _least_squares(problem, result.x, FLAT_EVALUATIONS)
+        used += int(more.nfev)
+        redundancy = max(len(more.fun) - problem.size, 1)  # residuals - parameters
+        chi2_change = (result.cost - more.cost) / max(float(more.cost), 1e-300) * redundancy
+        if more.status > 0 or chi2_change <= FLAT_CHI2:
+            message = (
+                f"{more.message if more.status > 0 else 'accepted'}: chi-square fell by "
+                f"{chi2_change:.2g} in the last {more.nfev} evaluations (a flat valley of "
+                "weakly observed parameters)"
+            )
+            result = more
+            if more.status <= 0:
+                result.status = FLAT_STATUS
     model = problem.unpack(result.x)
     final = problem.image_residuals(model)
     final_rms = _rms(final)
@@ -1021,7 +1050,7 @@ def _refine(
         evaluations=used,
         iterations=int(result.njev or 0),
         status=int(result.status),
-        message=str(result.message),
+        message=message,
         intrinsics=K,
         start=kind,
         linear_refusal=linear_refusal,
