@@ -11,8 +11,12 @@ from tests.scenes import TrueScene, fit_pose, paper_scene
 from vplan_cli.core.planning import plan_reconstruction, plan_std_px, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
 from vplan_cli.core.refinement import plan_parameters, refined_reconstruction
-from vplan_cli.core.simulation import LearningMotions, as_point_maps, learning_poses
-from vplan_cli.core.simulation import simulate_images
+from vplan_cli.core.simulation import (
+    LearningMotions,
+    as_point_maps,
+    learning_poses,
+    simulate_images,
+)
 from vplan_cli.errors import ConditioningError, DegenerateGeometryError
 
 
