@@ -30,7 +30,9 @@ K = np.asarray(SCENE.camera.K, dtype=float)
 bTc = SCENE.camera.pose.matrix()
 POINTS = SCENE.model_points()
 ROBOT = puma560()
-Q_DESIRED = np.array([1.891, 2.686, -0.754, 1.453, -1.401, -0.869])  # ikine 'lun' (docs/pitfalls.md)
+Q_DESIRED = np.array(
+    [1.891, 2.686, -0.754, 1.453, -1.401, -0.869]
+)  # ikine 'lun' (docs/pitfalls.md)
 
 intrinsics = st.tuples(
     st.floats(300, 1500),
