@@ -489,7 +489,7 @@ def affine_models(p: dict[str, np.ndarray]) -> list[RigidModel]:
     Args:
         p: per role, (N, 3) normalised homogeneous image points.
     """
-    roles = [r for r in LEARNING_ROLES if r in p]
+    roles: list[str] = [r for r in LEARNING_ROLES if r in p]
     uv = {r: p[r][:, :2] / p[r][:, 2:3] for r in roles}
     W = np.vstack([(uv[r] - uv[r].mean(axis=0)).T for r in roles])
     U_, s, Vt = np.linalg.svd(W, full_matrices=False)
@@ -643,7 +643,7 @@ class _Problem:
     # residuals -------------------------------------------------------------
     def image_residuals(self, model: RigidModel) -> dict[str, np.ndarray]:
         """Per image, (N, 2) reprojection errors in pixels."""
-        out = {}
+        out: dict[str, np.ndarray] = {}
         for role in self.roles:
             w = model.w(role)
             out[role] = (w[:, :2] / w[:, 2:3] - self.q[role]) / self.scale
@@ -999,9 +999,11 @@ def _refine(
         x0 = problem.pack(model0)
         initial = _rms(problem.image_residuals(model0))
         result = _least_squares(problem, x0, probe or budget)
-        final = _rms(problem.image_residuals(problem.unpack(result.x)))
-        probes.append((final if np.isfinite(final) else np.inf, kind, problem, result, initial))
-    final_rms, kind, problem, result, initial_rms = min(probes, key=lambda pr: pr[0])
+        probe_rms = _rms(problem.image_residuals(problem.unpack(result.x)))
+        probes.append(
+            (probe_rms if np.isfinite(probe_rms) else np.inf, kind, problem, result, initial)
+        )
+    _, kind, problem, result, initial_rms = min(probes, key=lambda pr: pr[0])
     used = sum(int(pr[3].nfev) for pr in probes)
     if probe and result.status == 0:
         result = _least_squares(problem, result.x, budget - used)
