@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -128,6 +128,10 @@ bench-sweep: $(STAMP)
 	$(PY) benchmarks/bench_sweep.py
 
 ## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
+## Issue 7: plans and servo runs under pixel noise; the README's table and docs/noise.png.
+bench-noise: $(STAMP)
+	$(PY) benchmarks/bench_noise.py --seeds 12 --servo-seeds 5 --plot docs/noise.png
+
 bench-accuracy: $(STAMP)
 	$(PY) benchmarks/bench_markers.py
 	$(PY) benchmarks/bench_markers.py --photos

@@ -128,8 +128,8 @@ def reconstruct(
     if report is not None:
         noise = report.noise_estimate_px
         refined = (
-            f", refined ({report.start} start): RMS {report.initial_rms_px:.3g} -> "
-            f"{report.final_rms_px:.3g} px, noise estimate "
+            f", refined: RMS {report.initial_rms_px:.3g} -> {report.final_rms_px:.3g} px "
+            f"({report.start} start), noise estimate "
             f"{'-' if noise is None else f'{noise:.3g}'} px"
         )
     typer.echo(
