@@ -308,8 +308,12 @@ def main() -> None:
     parser.add_argument("--sigmas", type=float, nargs="+", default=[0.1, 0.25, 0.5, 1.0])
     parser.add_argument("--part", nargs="+", default=["plan", "servo"], choices=["plan", "servo"])
     parser.add_argument("--plot", type=Path, default=None)
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=list(SCENES))
     args = parser.parse_args()
     print("Timings are under whatever load the machine has; compare ratios, not seconds.")
+    for name in list(SCENES):
+        if name not in args.scenes:
+            del SCENES[name]
     if "plan" in args.part:
         part_plan(args.seeds, args.sigmas, args.plot)
     if "servo" in args.part:

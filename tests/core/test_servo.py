@@ -257,3 +257,13 @@ def test_an_unreachable_desired_image_converges_at_its_least_squares_minimum() -
     dp, dr = pose_errors(run.poses[-1])
     assert dp <= 1e-3 and dr <= 1e-3
     assert run.iterations < 2000
+
+
+def test_undamped_start_at_the_singular_qr_does_not_diverge() -> None:
+    """``damping 0`` at the wrist singularity: JᵀJ is singular, the truncated pseudo-inverse
+    takes those steps; the run is not reported as diverged at iteration 0."""
+    uv, _ = planned(30)
+    run = servo(PLANT, Q0, uv, ServoSettings(damping=0.0, max_iterations=300))
+    assert run.singular_steps >= 1
+    assert run.stop_reason != "diverged" and run.iterations > 10
+    assert run.first_reference == 1
