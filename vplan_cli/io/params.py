@@ -36,7 +36,10 @@ def complex_modulus(eig: np.ndarray) -> float | None:
 class FitReport(Model):
     """One linear system: its singular values and the reprojection residual of its fit."""
 
-    singular_values: list[FiniteFloat] = Field(description="descending; the last is the null space")
+    singular_values: list[FiniteFloat] = Field(
+        description="descending; the last is the null space (empty when the linear method "
+        "refused and the refined residuals stand in, refinement.linear_refusal)"
+    )
     residual_rms_px: FiniteFloat
     residual_max_px: FiniteFloat
 
