@@ -187,8 +187,10 @@ def run_plans(name: str, sigma: float, seeds: int) -> dict[str, Tally]:
                     tally.seconds.append(time.perf_counter() - start)
                     tally.evaluations.append(report.evaluations)
                 uv = plan_reconstruction(rec, sigmas)[..., :2]
-            except VplanError:
+            except VplanError as err:
                 tally.refusals += 1
+                if method == "refined":
+                    print(f"  {name} sigma {sigma} seed {seed}: refused: {err}", file=sys.stderr)
                 continue
             _, rms = fit_poses(truth.K, truth.model, uv)
             tally.residuals.append(rms)
