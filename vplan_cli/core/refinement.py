@@ -73,7 +73,7 @@ from vplan_cli.errors import (
 
 LEARNING_ROLES = ROLES
 
-MAX_EVALUATIONS = 2000
+MAX_EVALUATIONS = 5000
 """Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
