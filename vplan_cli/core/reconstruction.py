@@ -67,7 +67,7 @@ MIN_AXES_ANGLE_DEG = 2.0
 """The two learning rotations of the ``origin`` centre must have axes this far apart
 (measured in the whitened feature frame, see :func:`axes_intersection`)."""
 
-NOISE_NOTE = " (pixel noise can cause this: the refinement decides it from the refined fit)"
+NOISE_NOTE = "; pixel noise can cause this, and the refinement handles noisy images"
 """Appended to the refusals that pixel noise can cause (:class:`ConditioningError`)."""
 
 COPLANAR_TOL = 1e-6
