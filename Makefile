@@ -128,12 +128,16 @@ bench-sweep: $(STAMP)
 	$(PY) benchmarks/bench_sweep.py
 
 ## Accuracy studies (minutes): markers vs noise/blur, plans vs pixel noise, learning motions, centres.
-bench-accuracy: $(STAMP)
+bench-accuracy: $(STAMP)  # several minutes: each study says when it starts
+	@echo "bench-accuracy 1/4: markers, photos, recording (bench_markers.py, bench_recording.py)" >&2
 	$(PY) benchmarks/bench_markers.py
 	$(PY) benchmarks/bench_markers.py --photos
 	$(PY) benchmarks/bench_recording.py
+	@echo "bench-accuracy 2/4: noise (benchmarks/bench_noise.py)" >&2
 	$(PY) benchmarks/bench_noise.py
+	@echo "bench-accuracy 3/4: learning motions (benchmarks/learning_motions.py)" >&2
 	$(PY) benchmarks/learning_motions.py
+	@echo "bench-accuracy 4/4: centres (benchmarks/compare_centres.py)" >&2
 	$(PY) benchmarks/compare_centres.py
 
 clean:

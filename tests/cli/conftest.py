@@ -34,3 +34,12 @@ def vplan(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
         return Result(code, captured.out, captured.err)
 
     return run
+
+
+@pytest.fixture
+def chain(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-def]
+    """features.json, p.json (params) and t.csv (3 points) of the paper scene in tmp_path."""
+    assert vplan("simulate", PAPER_SCENE, "--out", tmp_path).code == 0
+    assert vplan("reconstruct", tmp_path / "features.json", "--out", tmp_path / "p.json").code == 0
+    assert vplan("plan", tmp_path / "p.json", "--points", 3, "--out", tmp_path / "t.csv").code == 0
+    return tmp_path

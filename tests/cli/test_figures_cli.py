@@ -48,7 +48,17 @@ def inputs(tmp_path: Path) -> dict[str, object]:
     bag_b = write_sample_bag(tmp_path / "run_60", run_b)
     traj = tmp_path / "traj.csv"
     plan = _trajectory(traj, run_a)
-    return {"a": bag_a, "b": bag_b, "run_a": run_a, "run_b": run_b, "traj": traj, "plan": plan}
+    traj_b = tmp_path / "traj_b.csv"
+    _trajectory(traj_b, run_b)
+    return {
+        "a": bag_a,
+        "b": bag_b,
+        "run_a": run_a,
+        "run_b": run_b,
+        "traj": traj,
+        "traj_b": traj_b,
+        "plan": plan,
+    }
 
 
 def test_every_figure_of_two_runs(
@@ -56,6 +66,7 @@ def test_every_figure_of_two_runs(
 ) -> None:
     out = tmp_path / "figs"
     argv = ["figures", str(inputs["a"]), str(inputs["b"]), "-t", str(inputs["traj"])]
+    argv += ["-t", str(inputs["traj_b"])]
     argv += [
         "--scene",
         str(PAPER),
@@ -70,7 +81,8 @@ def test_every_figure_of_two_runs(
     ]
     code, stdout, stderr = _vplan(argv, capsys)
     assert code == 0, stderr
-    expected = {"traj_planned.png", "comparison_joint_ranges.png", "comparison_error.png"}
+    expected = {"traj_planned.png", "traj_b_planned.png"}
+    expected |= {"comparison_joint_ranges.png", "comparison_error.png"}
     expected |= {f"{run}_{kind}.png" for run in ("run_30", "run_60") for kind in RUN_KINDS}
     assert {p.name for p in out.iterdir()} == expected
     for path in out.iterdir():
@@ -178,7 +190,7 @@ def _two_trajectories_three_runs(tmp_path: Path) -> list[str]:
         ),
         (_two_trajectories_three_runs, 2, "error: --trajectory: given 2 times for 3 runs"),
         (lambda tmp: [], 2, "error: RUNBAG: give at least one run log or --trajectory"),
-        (lambda tmp: ["x.bag", "--dpi", "0"], 2, "error: --dpi: must be > 0, got 0"),
+        (lambda tmp: ["x.bag", "--dpi", "0"], 2, "error: --dpi: must be in [10, 1200], got 0"),
         (
             lambda tmp: ["x.bag", "--label", "a", "--label", "b"],
             2,

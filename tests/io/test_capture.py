@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vplan_cli.errors import InputError, StageError
+from vplan_cli.errors import InputError
 from vplan_cli.io.capture import (
     Capture,
     CapturedImage,
@@ -97,9 +97,10 @@ def test_missing_wrong_size_and_undecodable_images_name_the_role(tmp_path: Path)
 
 def test_a_failed_write_leaves_no_image_behind(tmp_path: Path) -> None:
     (tmp_path / "capture.json").mkdir()  # the json cannot be written over a directory
-    with pytest.raises(StageError, match="cannot write"):
+    with pytest.raises(InputError, match="is a directory"):
         write_capture(tmp_path, _capture(), {"initial.png": encode_png(np.zeros((6, 8), np.uint8))})
     assert not (tmp_path / "initial.png").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["capture.json"]
 
 
 def test_bad_json_is_an_input_error(tmp_path: Path) -> None:

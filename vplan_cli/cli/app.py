@@ -18,7 +18,7 @@ from vplan_cli.cli.sweep_cmd import sweep
 app = typer.Typer(
     name="vplan",
     help="Uncalibrated image-space path planning and visual servoing with a fixed camera.",
-    no_args_is_help=True,
+    no_args_is_help=False,  # the callback prints the help and exits 0 (not "error:" + help)
     add_completion=False,
     pretty_exceptions_enable=False,
 )
@@ -36,7 +36,9 @@ app.command("sweep")(sweep)
 @app.callback(invoke_without_command=True)
 def _root(
     ctx: typer.Context,
-    version: Annotated[bool, typer.Option("--version", help="Print the version and exit.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", help="Print the version and exit.", metavar="")
+    ] = False,
 ) -> None:
     """Uncalibrated image-space path planning and visual servoing with a fixed camera."""
     if version:

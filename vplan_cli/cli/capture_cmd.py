@@ -21,6 +21,7 @@ from vplan_cli.core.stills import MIN_STILL_S, STILL_TOLERANCE_PX
 from vplan_cli.errors import UsageError, about
 
 if TYPE_CHECKING:
+    from vplan_cli.io.files import Outputs
     from vplan_cli.io.imagebag import BagStorage, Frame, Progress
     from vplan_cli.io.scene import Scene
     from vplan_cli.pipeline import RenderedLearning
@@ -39,6 +40,16 @@ RefinementChoice = Refinement
 
 def _warn(text: str) -> None:
     typer.echo(f"warning: {' '.join(text.split())}", err=True)
+
+
+def _warn_once(source: str, problems: list[str], what: str, shown: int = 3) -> None:
+    """Many problems of one kind as one warning line: the count and the first few."""
+    if not problems:
+        return
+    head = "; ".join(problems[:shown])
+    more = f" (and {len(problems) - shown} more)" if len(problems) > shown else ""
+    count = f"{len(problems)} {what}{'s' if len(problems) > 1 else ''}"
+    _warn(f"{source}: {count}: {head}{more}")
 
 
 @contextmanager
@@ -75,6 +86,22 @@ def _progress_bar(description: str) -> Iterator[Progress]:
 # simulate: the image path
 
 
+def declare_rendered(
+    outs: Outputs, roles: list[str], out: Path, bag: Path | None, storage: BagStorage | None
+) -> None:
+    """Declare the files :func:`write_rendered` writes: DIR/ROLE.png, DIR/capture.json, the bag."""
+    from vplan_cli.io.capture import CAPTURE_NAME
+    from vplan_cli.io.files import is_ros2_bag_dir
+
+    for role in roles:
+        outs.file(out / f"{role}.png", "--out")
+    outs.file(out / CAPTURE_NAME, "--out")
+    if bag is not None and storage == "ros1":
+        outs.file(bag, "--bag")
+    elif bag is not None:
+        outs.tree(bag, "ROS2 bag", is_ros2_bag_dir, "--bag")
+
+
 def write_rendered(
     scene_path: Path,
     rendered: RenderedLearning,
@@ -82,11 +109,13 @@ def write_rendered(
     bag: Path | None,
     storage: BagStorage | None,
     recording: tuple[Scene, float, float, float, int] | None = None,
+    outs: Outputs | None = None,
 ) -> list[str]:
     """Write the rendered images, capture.json and the bag of ``vplan simulate``; warn.
 
     With ``recording`` = (scene, fps, hold s, move s, seed) the bag is a continuous
     recording of the learning poses (``pipeline.recording_frames``), rendered frame by frame.
+    With ``outs`` everything is staged in that transaction (the caller commits).
 
     Returns:
         Report lines for the user.
@@ -109,13 +138,14 @@ def write_rendered(
                         progress(n + 1, total)
                         yield item
 
-                write_image_bag(bag, counted(), storage, compressed_topic=None)
+                write_image_bag(bag, counted(), storage, compressed_topic=None, outputs=outs)
     elif bag is not None:
         assert storage is not None
-        write_image_bag(bag, rendered.frames(), storage)
-    target = write_capture(out, rendered.capture(scene_path, bag, storage), rendered.png_files())
-    for text in rendered.warnings:
-        _warn(f"{scene_path}: {text}")
+        write_image_bag(bag, rendered.frames(), storage, outputs=outs)
+    target = write_capture(
+        out, rendered.capture(scene_path, bag, storage), rendered.png_files(), outs
+    )
+    _warn_once(str(scene_path), list(rendered.warnings), "tag visibility problem")
     roles = list(rendered.images)
     lines = [
         f"wrote {target}: {len(roles)} rendered {rendered.width}x{rendered.height} images "
@@ -176,7 +206,8 @@ def capture(
     bag: Annotated[
         Path,
         typer.Argument(
-            help="Recorded bag: ROS1 *.bag, ROS2 directory (mcap or sqlite3), *.mcap or *.db3."
+            metavar="BAG",
+            help="Recorded bag: ROS1 *.bag, ROS2 directory (mcap or sqlite3), *.mcap or *.db3.",
         ),
     ],
     topic: Annotated[
@@ -187,6 +218,7 @@ def capture(
         list[str] | None,
         typer.Option(
             "--frame",
+            metavar="ROLE=SPEC",
             help="ROLE=SPEC: a 0-based message index (initial=3) or @seconds from the bag's "
             "start (initial=@12.5). Repeat per role.",
         ),
@@ -225,16 +257,23 @@ def capture(
         return
     if not frame:
         raise UsageError("need --frame ROLE=SPEC per role, or --still ROLE,ROLE,...", "--frame")
-    from vplan_cli.io.capture import write_capture
+    from vplan_cli.io.capture import CAPTURE_NAME, write_capture
+    from vplan_cli.io.files import Outputs
     from vplan_cli.io.imagebag import FrameSpec
     from vplan_cli.pipeline import capture as run
 
     specs = {
         role: spec for role, spec in _parse_frames(frame).items() if isinstance(spec, FrameSpec)
     }
-    with _progress_bar(f"reading {bag.name}") as progress:
-        got = run(bag, topic, specs, camera_info, progress)
-    target = write_capture(out, got.capture, got.files)
+    with Outputs(inputs=[bag]) as outs:
+        outs.file(out / CAPTURE_NAME, "--out")
+        outs.check()
+        with _progress_bar(f"reading {bag.name}") as progress:
+            got = run(bag, topic, specs, camera_info, progress)
+        for name in got.files:
+            outs.file(out / name, "--out")
+        target = write_capture(out, got.capture, got.files, outs)
+        outs.commit()
     read = got.read
     picked = ", ".join(f"{r}=#{f.index} @{f.bag_time_s:.3f}s" for r, f in read.frames.items())
     typer.echo(
@@ -280,6 +319,7 @@ def extract(
         bool,
         typer.Option(
             "--allow-missing",
+            metavar="",
             help="Drop tags missing from some image from every image (warn) instead of failing.",
         ),
     ] = False,
@@ -294,21 +334,27 @@ def extract(
 ) -> None:
     """Find the AprilTag 36h11 centres (diagonal intersections) in every image: a features file."""
     from vplan_cli.io.capture import read_capture
-    from vplan_cli.io.files import write_model
+    from vplan_cli.io.files import Outputs, write_model
     from vplan_cli.pipeline import extract as run
     from vplan_cli.pipeline import load_frames
 
     cap = read_capture(capture_file)
-    with about(capture_file):
-        images = load_frames(capture_file, cap)
-        found = run(
-            cap,
-            images,
-            refine,
-            allow_missing,
-            warn=lambda text: _warn(f"{capture_file}: {text}"),
-        )
-    write_model(out, found.features)
+    with Outputs(inputs=[capture_file]) as outs:
+        outs.file(out, "--out")
+        for entry in cap.roles().values():
+            outs.input(capture_file.parent / entry.file)
+        outs.check()
+        with about(capture_file):
+            images = load_frames(capture_file, cap)
+            found = run(
+                cap,
+                images,
+                refine,
+                allow_missing,
+                warn=lambda text: _warn(f"{capture_file}: {text}"),
+            )
+        write_model(out, found.features, outs)
+        outs.commit()
     ids = found.ids
     roles = list(found.features.roles())
     typer.echo(

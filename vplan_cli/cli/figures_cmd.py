@@ -14,6 +14,12 @@ import typer
 
 from vplan_cli.errors import InputError, UsageError, about
 
+DPI_RANGE = (10, 1200)
+"""--dpi: beyond 1200 a figure is hundreds of megapixels (100000 crashed matplotlib)."""
+
+PAIRING_TOLERANCE_PX = 5.0
+"""A run starts at its trajectory's step 0 (vplan servo checks it with --start-tolerance)."""
+
 
 class FigureFormat(StrEnum):
     """``--format`` values."""
@@ -38,6 +44,7 @@ def figures(
         typer.Option(
             "--trajectory",
             "-t",
+            metavar="TRAJ.csv",
             help="Trajectory CSV of `vplan plan` (repeatable).",
             show_default=False,
         ),
@@ -52,6 +59,7 @@ def figures(
         list[str] | None,
         typer.Option(
             "--label",
+            metavar="TEXT",
             help="Legend label of each run, in order (default: its name).",
             show_default=False,
         ),
@@ -99,6 +107,8 @@ def figures(
     labels = list(label or [])
     _check_usage(run_paths, traj_paths, labels, dpi)
 
+    import numpy as np
+
     from vplan_cli.io.files import read_model
     from vplan_cli.io.runlog_reader import read_run_log
     from vplan_cli.io.scene import Scene
@@ -118,6 +128,16 @@ def figures(
         if traj is not None and traj.uv.shape[1] != log.feature_count:
             msg = f"has {traj.uv.shape[1]} features, the run {path} has {log.feature_count}"
             raise InputError(msg, traj_path)
+        if traj is not None and traj_path is not None and len(log.features.values):
+            start = log.features.values[0].reshape(-1, 2)
+            offset = float(np.linalg.norm(traj.uv[0] - start, axis=1).max())
+            if offset > PAIRING_TOLERANCE_PX:
+                msg = (
+                    f"is not a trajectory of the run {path}: its step 0 is {offset:.3g} px from "
+                    f"the run's first image (tolerance {PAIRING_TOLERANCE_PX:g} px, as servo's "
+                    "--start-tolerance); give each run its own --trajectory"
+                )
+                raise InputError(msg, traj_path)
         if scn is not None and scene is not None:
             if len(scn.features) != log.feature_count:
                 msg = f"has {len(scn.features)} features, the run {path} has {log.feature_count}"
@@ -138,8 +158,18 @@ def figures(
     from rich.console import Console
     from rich.progress import Progress
 
+    from vplan_cli.io.files import Outputs
+
+    inputs = [*run_paths, *traj_paths, scene]
+    with Outputs(inputs) as probe:  # every destination checked before anything is drawn
+        for name in names:
+            probe.file(out / f"{name}.{fmt.value}", "--out")
+        probe.check()
     console = Console(stderr=True)
-    with Progress(console=console, transient=True, disable=not console.is_terminal) as progress:
+    with (
+        Outputs(inputs) as outs,
+        Progress(console=console, transient=True, disable=not console.is_terminal) as progress,
+    ):
         task = progress.add_task("drawing figures", total=len(names))
         result = drawing.draw_figures(
             out,
@@ -150,7 +180,9 @@ def figures(
             dpi=dpi,
             paper=paper,
             advance=lambda: progress.advance(task),
+            outputs=outs,
         )
+        outs.commit()
     for report in result.runs:
         typer.echo(report.line())
     for number, name in sorted(result.paper.items()):
@@ -158,14 +190,15 @@ def figures(
     if paper and not result.paper:
         typer.echo("no paper figure: --paper-figures needs runs with their --trajectory")
     written = ", ".join(p.name for p in result.paths)
-    typer.echo(f"wrote {len(result.paths)} figures to {out}: {written}")
+    count = len(result.paths)
+    typer.echo(f"wrote {count} figure{'' if count == 1 else 's'} to {out}: {written}")
 
 
 def _check_usage(runs: list[Path], trajs: list[Path], labels: list[str], dpi: int) -> None:
     if not runs and not trajs:
         raise UsageError("give at least one run log or --trajectory", "RUNBAG")
-    if dpi <= 0:
-        raise UsageError(f"must be > 0, got {dpi}", "--dpi")
+    if not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
+        raise UsageError(f"must be in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], got {dpi}", "--dpi")
     if labels and len(labels) != len(runs):
         raise UsageError(
             f"given {len(labels)} times for {len(runs)} run(s); give it once per run", "--label"

@@ -16,6 +16,7 @@ from vplan_cli.errors import UsageError
 from vplan_cli.pipeline.servoing import START_TOLERANCE_PX, EstimateErrors
 
 if TYPE_CHECKING:
+    from vplan_cli.io.files import Outputs
     from vplan_cli.io.runlog import RunRecord
     from vplan_cli.io.summary import Summary
 
@@ -38,9 +39,40 @@ _SETTINGS = ServoSettings()
 """The defaults of the options are the controller's and the estimate's own."""
 _ERRORS = EstimateErrors()
 
+GAIN_BOUND = 1e4
+"""--gain, 1/s."""
+STEP_BOUND_S = 10.0
+"""--step, s."""
+THRESHOLD_BOUND_PX = 100.0
+"""--threshold, px: a reference farther than this is not reached."""
+DAMPING_BOUND = 1e6
+"""--damping, px/rad."""
+MAX_ITERATIONS = 10_000_000
+"""--max-iterations (the run log keeps every iteration)."""
+ESTIMATE_BOUNDS = {
+    "--camera-rotation-error": 180.0,
+    "--camera-translation-error": 10.0,
+    "--depth-error": 100.0,
+}
+"""Largest magnitude of each estimate error (degrees, metres, relative)."""
+
+LOG_BYTES_PER_ITERATION = 8 * 40
+"""Memory of one iteration of the run (joints, pose; features add 16 bytes a point), bytes."""
+
+
+def _check_bounds(values: dict[str, tuple[float | int | None, float, float]]) -> None:
+    """Each option in ``(low, high]`` (``None``: not given)."""
+    for option, (value, low, high) in values.items():
+        if value is None:
+            continue
+        if not (math.isfinite(value) and low < value <= high):
+            raise UsageError(f"must be in ({low:g}, {high:g}], got {value}", option)
+
 
 def servo(
-    trajectory: Annotated[Path, typer.Argument(help="Trajectory CSV (vplan plan).")],
+    trajectory: Annotated[
+        Path, typer.Argument(metavar="TRAJECTORY", help="Trajectory CSV (vplan plan).")
+    ],
     scene: Annotated[
         Path,
         typer.Option("--scene", help="Scene file (JSON): camera, features, robot, desired pose."),
@@ -75,8 +107,13 @@ def servo(
         ),
     ] = _SETTINGS.inverse,
     damping: Annotated[
-        float, typer.Option("--damping", help="μ of dls: (JᵀJ + μ²I)⁻¹Jᵀ, px/rad.")
-    ] = _SETTINGS.damping,
+        float | None,
+        typer.Option(
+            "--damping",
+            help=f"μ of dls: (JᵀJ + μ²I)⁻¹Jᵀ, px/rad [default: {_SETTINGS.damping:g}].",
+            show_default=False,
+        ),
+    ] = None,
     max_joint_step: Annotated[
         float | None,
         typer.Option(
@@ -141,6 +178,22 @@ def servo(
     Exit 0 when converged, 3 when the run ended without converging (log and summary
     are written either way).
     """
+    if damping is not None and inverse is not InverseChoice.dls:
+        raise UsageError("applies to --inverse dls only", "--damping")
+    _check_bounds(
+        {
+            "--gain": (gain, 0, GAIN_BOUND),
+            "--step": (step, 0, STEP_BOUND_S),
+            "--threshold": (threshold, 0, THRESHOLD_BOUND_PX),
+            "--final-threshold": (final_threshold, 0, threshold),
+            "--damping": (damping, 0, DAMPING_BOUND),
+            "--max-joint-step": (max_joint_step, 0, math.pi),
+            "--start-tolerance": (start_tolerance, 0, THRESHOLD_BOUND_PX * 100),
+            "--max-iterations": (max_iterations, 0, MAX_ITERATIONS),
+            "--stall-window": (stall_window, 0, MAX_ITERATIONS),
+        }
+    )
+    damping = _SETTINGS.damping if damping is None else damping
     settings = ServoSettings(
         gain=gain,
         step=step,
@@ -165,11 +218,9 @@ def servo(
     )
     if not (math.isfinite(start_tolerance) and start_tolerance > 0):
         raise UsageError(f"must be a finite number > 0, got {start_tolerance}", "--start-tolerance")
-    if summary is not None and summary.resolve() == out.resolve():
-        raise UsageError("must differ from --out", "--summary")
-
-    from vplan_cli.io.files import read_model, write_model
-    from vplan_cli.io.runlog import check_log_target
+    from vplan_cli.core.memory import check_memory
+    from vplan_cli.io.files import Outputs, is_ros2_bag_dir, read_model, write_model
+    from vplan_cli.io.runlog import bag_kind, check_log_target
     from vplan_cli.io.scene import Scene
     from vplan_cli.io.trajectory import read_trajectory
     from vplan_cli.pipeline import servo as run
@@ -186,20 +237,35 @@ def servo(
             depth=depth or _ERRORS.depth,
             depth_error=depth_error,
         )
-    result = run(
-        traj,
-        scn,
-        settings,
-        errors,
-        start_tolerance_px=start_tolerance,
-        log=out,
-        trajectory_source=trajectory,
-        scene_source=scene,
-        warn=_warn,
-    )
-    _write_log(out, result.record())
-    if summary is not None:
-        write_model(summary, result.summary)
+    with Outputs(inputs=[trajectory, scene]) as outs:
+        if bag_kind(out) == "ros2-dir":
+            outs.tree(out, "ROS2 bag", is_ros2_bag_dir, "--out")
+        else:
+            outs.file(out, "--out")
+        if summary is not None:
+            outs.file(summary, "--summary")
+        outs.check()
+        check_memory(
+            max_iterations * (LOG_BYTES_PER_ITERATION + 16 * traj.uv.shape[1]),
+            f"a run of up to {max_iterations} iterations",
+            "give a smaller --max-iterations",
+            "--max-iterations",
+        )
+        result = run(
+            traj,
+            scn,
+            settings,
+            errors,
+            start_tolerance_px=start_tolerance,
+            log=out,
+            trajectory_source=trajectory,
+            scene_source=scene,
+            warn=_warn,
+        )
+        _write_log(out, result.record(), outs)
+        if summary is not None:
+            write_model(summary, result.summary, outs)
+        outs.commit()
     _report(result.summary, out, summary)
     if not result.run.converged:
         raise typer.Exit(EXIT_NOT_CONVERGED)
@@ -222,6 +288,9 @@ def _check_estimate_options(
     for option, value in values.items():
         if not math.isfinite(value):
             raise UsageError(f"must be a finite number, got {value}", option)
+        bound = ESTIMATE_BOUNDS.get(option)
+        if bound is not None and abs(value) > bound:
+            raise UsageError(f"must be within +-{bound:g}, got {value}", option)
         if jacobian is JacobianChoice.true and value != 0.0:
             raise UsageError("needs --jacobian estimated", option)
     if jacobian is JacobianChoice.true and depth is not None:
@@ -236,18 +305,20 @@ def _check_estimate_options(
         raise UsageError(problem, SETTING_FLAGS[field])
 
 
-def _write_log(out: Path, record: RunRecord) -> None:
+def _write_log(out: Path, record: RunRecord, outs: Outputs) -> None:
     from vplan_cli.io.runlog import write_run_log
 
     if not sys.stderr.isatty():
-        write_run_log(out, record)
+        write_run_log(out, record, outputs=outs)
         return
     from rich.console import Console
     from rich.progress import Progress
 
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         task = bar.add_task(f"writing {out.name}", total=len(record.stamps_ns))
-        write_run_log(out, record, lambda done, total: bar.update(task, completed=done))
+        write_run_log(
+            out, record, lambda done, total: bar.update(task, completed=done), outputs=outs
+        )
 
 
 def _warn(text: str) -> None:

@@ -2,21 +2,51 @@
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from vplan_cli.cli.capture_cmd import BagStorageChoice
 from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
-from vplan_cli.errors import InputError, UsageError, about
+from vplan_cli.errors import DegenerateGeometryError, InputError, UsageError, about
+
+if TYPE_CHECKING:
+    from vplan_cli.io.features import Features
 
 CenterChoice = Center
 """``--center`` values (see README: why centroid is the default)."""
 
+MAX_POINTS = 1_000_000
+"""``--points``: more intermediate images than a servo could ever follow."""
+
+CSV_ROW_BYTES = 120
+"""Memory and disk per trajectory row, bytes (six numbers at full precision, and their arrays)."""
+
+RECONSTRUCT_BYTES = 24
+"""Bytes per entry of reconstruct's dense 3N x (N + 12) systems: the matrix and the SVD's two."""
+
+NOISE_BOUND_PX = 1e3
+"""``--noise``: a pixel noise sigma beyond this is no image (the sensors are < 1e5 px)."""
+
+
+@contextmanager
+def _busy(text: str) -> Iterator[None]:
+    """A spinner on stderr while long work runs (only when stderr is a terminal)."""
+    if not sys.stderr.isatty():
+        yield
+        return
+    from rich.console import Console
+
+    with Console(stderr=True).status(text):
+        yield
+
 
 def simulate(
-    scene: Annotated[Path, typer.Argument(help="Scene file (JSON).")],
+    scene: Annotated[Path, typer.Argument(metavar="SCENE", help="Scene file (JSON).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     noise: Annotated[float, typer.Option("--noise", help="Gaussian pixel noise sigma, px.")] = 0.0,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the noise.")] = 0,
@@ -51,16 +81,17 @@ def simulate(
     A scene with markers is also rendered: DIR/<role>.png and DIR/capture.json (imaging noise
     and blur from the scene; --noise applies to features.json only), and with --bag a bag.
     """
-    import numpy as np
-
-    from vplan_cli.cli.capture_cmd import write_rendered
-    from vplan_cli.io.files import read_model, write_model
+    from vplan_cli.cli.capture_cmd import declare_rendered, write_rendered
+    from vplan_cli.io.files import Outputs, read_model, write_model
     from vplan_cli.io.imagebag import storage_for
     from vplan_cli.io.scene import Scene
+    from vplan_cli.pipeline import learning_poses_of
     from vplan_cli.pipeline import simulate as run
 
-    if noise < 0 or not np.isfinite(noise):
-        raise UsageError(f"must be a finite number >= 0, got {noise}", "--noise")
+    if not (0 <= noise <= NOISE_BOUND_PX):
+        raise UsageError(f"must be in [0, {NOISE_BOUND_PX:g}] px, got {noise}", "--noise")
+    if not 0 <= seed < 2**63:
+        raise UsageError(f"must be in [0, 2^63), got {seed}", "--seed")
     scn = read_model(scene, Scene)
     if bag is None and bag_storage is not None:
         raise UsageError("needs --bag", "--bag-storage")
@@ -72,19 +103,26 @@ def simulate(
         if bag is None
         else storage_for(bag, None if bag_storage is None else bag_storage.value)
     )
-    with about(scene):
-        sim = run(scn, noise, seed, warn=lambda _text: None)  # warned after writing
     if fps is not None and bag is None:
         raise UsageError("needs --bag", "--fps")
     recording = None if fps is None else (scn, fps, hold, move, seed)
-    rendered = (
-        []
-        if sim.rendered is None
-        else write_rendered(scene, sim.rendered, out, bag, storage, recording)
-    )
+    with Outputs(inputs=[scene]) as outs:
+        target = outs.file(out / "features.json", "--out")
+        if scn.markers is not None:
+            with about(scene):
+                roles = list(learning_poses_of(scn))
+            declare_rendered(outs, roles, out, bag, storage)
+        outs.check()
+        with about(scene), _busy(f"simulating {scene.name}"):
+            sim = run(scn, noise, seed, warn=lambda _text: None)  # warned after writing
+        rendered = (
+            []
+            if sim.rendered is None
+            else write_rendered(scene, sim.rendered, out, bag, storage, recording, outs)
+        )
+        write_model(target, sim.features, outs)
+        outs.commit()
     roles = list(sim.features.roles())
-    target = out / "features.json"
-    write_model(target, sim.features)
     n = len(sim.features.images.initial.points)
     typer.echo(f"wrote {target}: {n} features in {len(roles)} images ({', '.join(roles)})")
     for line in rendered:
@@ -92,7 +130,7 @@ def simulate(
 
 
 def reconstruct(
-    features: Annotated[Path, typer.Argument(help="Features file (JSON).")],
+    features: Annotated[Path, typer.Argument(metavar="FEATURES", help="Features file (JSON).")],
     out: Annotated[Path, typer.Option("--out", help="Params file to write (JSON).")],
     center: Annotated[
         CenterChoice,
@@ -106,6 +144,7 @@ def reconstruct(
         bool,
         typer.Option(
             "--refine",
+            metavar="",
             help="Refine by maximum likelihood over the rigid model (pixel reprojection error in "
             "every image). If it does not converge the command fails (exit 1, no output): rerun "
             "without --refine for the linear result.",
@@ -113,14 +152,36 @@ def reconstruct(
     ] = False,
 ) -> None:
     """Recover the projective motion parameters (paper §2.1-2.3) into a params file."""
+    from vplan_cli.core.memory import check_memory
+    from vplan_cli.core.numerics import checked
     from vplan_cli.io.features import Features
-    from vplan_cli.io.files import read_model, write_model
+    from vplan_cli.io.files import Outputs, read_model, write_model
     from vplan_cli.pipeline import reconstruct as run
 
     feats = read_model(features, Features)
-    with about(features):
-        params = run(feats, center, refine)
-    write_model(out, params)
+    n = len(feats.images.initial.points)
+    check_memory(
+        RECONSTRUCT_BYTES * 3 * n * (12 + n),
+        f"reconstructing {n} features (dense linear systems of 3N x (N + 12), eq. 21/24)",
+        "use fewer features (a few dozen fix the motion)",
+        str(features),
+    )
+    remedy = "check the features file (an outlier, or images that do not differ)"
+    with Outputs(inputs=[features]) as outs:
+        outs.file(out, "--out")
+        outs.check()
+        try:
+            with (
+                about(features),
+                checked("reconstruction", remedy),
+                _busy(f"reconstructing {n} features"),
+            ):
+                params = run(feats, center, refine)
+        except DegenerateGeometryError as err:
+            _blame_outlier(feats, err)
+            raise
+        write_model(out, params, outs)
+        outs.commit()
     report = params.refinement
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)
     refined = (
@@ -136,8 +197,25 @@ def reconstruct(
     )
 
 
+def _blame_outlier(feats: Features, err: DegenerateGeometryError) -> None:
+    """Name the outlying feature when one is the likely cause of a degenerate reconstruction."""
+    from vplan_cli.core.outliers import OUTLIER_FACTOR, far_points
+
+    images = {role: img.as_dict() for role, img in feats.roles().items()}
+    far = far_points(images)
+    if far:
+        role, fid, ratio = far[0]
+        u, v = images[role][fid]
+        msg = (
+            f"images.{role}: feature {fid} at ({u:.6g}, {v:.6g}) px is {ratio:.3g} times as "
+            f"far from the image's median point as the median feature (> {OUTLIER_FACTOR:g}): "
+            f"an outlier? fix or remove it ({err.message})"
+        )
+        raise InputError(msg, err.source) from None
+
+
 def plan(
-    params: Annotated[Path, typer.Argument(help="Params file (JSON).")],
+    params: Annotated[Path, typer.Argument(metavar="PARAMS", help="Params file (JSON).")],
     points: Annotated[int, typer.Option("--points", help="Intermediate points N (steps 0..N+1).")],
     out: Annotated[Path, typer.Option("--out", help="Trajectory CSV to write.")],
     keep_in_view: Annotated[
@@ -156,22 +234,37 @@ def plan(
     ] = 0.0,
 ) -> None:
     """Plan an image trajectory (eq. 14, 17, 28, 29) into a CSV."""
-    from vplan_cli.io.files import read_model
+    from vplan_cli.core.memory import check_memory
+    from vplan_cli.core.numerics import checked, require_finite
+    from vplan_cli.io.common import PIXEL_BOUND
+    from vplan_cli.io.files import Outputs, read_model
     from vplan_cli.io.params import Params
     from vplan_cli.io.trajectory import write_trajectory
     from vplan_cli.pipeline import plan as run
 
-    if points < 0:
-        raise UsageError(f"must be >= 0, got {points}", "--points")
+    if not 0 <= points <= MAX_POINTS:
+        raise UsageError(f"must be in [0, {MAX_POINTS}], got {points}", "--points")
     if keep_in_view is None and margin != 0.0:
         raise UsageError("needs --keep-in-view", "--margin")
     if keep_in_view is not None:
         _plan_in_view(params, points, out, keep_in_view, margin)
         return
     prm = read_model(params, Params)
-    with about(params):
-        traj = run(prm, points)
-    write_trajectory(out, traj)
+    remedy = "the params are not a usable reconstruction: rerun vplan reconstruct"
+    with Outputs(inputs=[params]) as outs:
+        outs.file(out, "--out")
+        outs.check()
+        check_memory(
+            (points + 2) * len(prm.ids) * CSV_ROW_BYTES,
+            f"a trajectory of {points + 2} steps x {len(prm.ids)} features",
+            "plan fewer --points",
+            "--points",
+        )
+        with about(params), checked("planning", remedy):
+            traj = run(prm, points)
+            require_finite(traj.uv, PIXEL_BOUND, "planned waypoints (px)", remedy)
+        write_trajectory(out, traj, outs)
+        outs.commit()
     span = traj.uv.reshape(-1, 2)
     typer.echo(
         f"wrote {out}: {len(traj.sigmas)} steps x {len(traj.ids)} features, rotation "
@@ -183,8 +276,8 @@ def plan(
 
 def _plan_in_view(params: Path, points: int, out: Path, size: str, margin: float) -> None:
     """``plan --keep-in-view``: the trajectory and its sidecar, committed together."""
-    from vplan_cli.io.files import read_model, write_model
-    from vplan_cli.io.inview import commit_together, parse_image_size, sidecar_path
+    from vplan_cli.io.files import Outputs, read_model, write_model
+    from vplan_cli.io.inview import parse_image_size, sidecar_path
     from vplan_cli.io.params import Params
     from vplan_cli.io.trajectory import write_trajectory
     from vplan_cli.pipeline import plan_in_view
@@ -196,21 +289,20 @@ def _plan_in_view(params: Path, points: int, out: Path, size: str, margin: float
         except ValueError as err:
             raise UsageError(str(err), "--keep-in-view") from None
     sidecar = sidecar_path(out)
-    if params.resolve() in (out.resolve(), sidecar.resolve()):
-        raise UsageError(f"would overwrite the input {params}", "--out")
     prm = read_model(params, Params)
-    with about(params):
-        if image_size is None and prm.image_size is None:
-            msg = "auto: the params file records no image size (features not from images)"
-            raise UsageError(f"{msg}; give it as WxH", "--keep-in-view")
-        kept = plan_in_view(prm, points, image_size, margin, out.name)
-    traj, record = kept.trajectory, kept.record
-    commit_together(
-        [
-            (out, lambda tmp: write_trajectory(tmp, traj)),
-            (sidecar, lambda tmp: write_model(tmp, record)),
-        ]
-    )
+    with Outputs(inputs=[params]) as outs:
+        outs.file(out, "--out")
+        outs.file(sidecar, "--out")
+        outs.check()
+        with about(params):
+            if image_size is None and prm.image_size is None:
+                msg = "auto: the params file records no image size (features not from images)"
+                raise UsageError(f"{msg}; give it as WxH", "--keep-in-view")
+            kept = plan_in_view(prm, points, image_size, margin, out.name)
+        traj, record = kept.trajectory, kept.record
+        write_trajectory(out, traj, outs)
+        write_model(sidecar, record, outs)
+        outs.commit()
     chosen, d = record.chosen, record.default
     if record.searched:
         how = (

@@ -8,7 +8,6 @@ named relative to the JSON file.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from contextlib import suppress
 from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
 
@@ -16,11 +15,16 @@ import numpy as np
 from pydantic import Field, FiniteFloat, field_validator
 
 from vplan_cli.errors import InputError, StageError
-from vplan_cli.io.common import Matrix3, Model
+from vplan_cli.io.common import SENSOR_BOUND, Matrix3, Model, Radians
 from vplan_cli.io.features import REQUIRED_ROLES, ImageSize, Role, RoleImages
-from vplan_cli.io.files import atomic_path, read_model, write_model
+from vplan_cli.io.files import Outputs, read_model
 
 CAPTURE_NAME = "capture.json"
+
+Offset = Annotated[int, Field(ge=0, lt=SENSOR_BOUND)]
+Side = Annotated[int, Field(gt=0, le=SENSOR_BOUND)]
+Count = Annotated[int, Field(ge=0, lt=2**63)]
+Seconds = Annotated[float, Field(ge=-1e10, le=1e10, allow_inf_nan=False)]
 
 
 class Roi(Model):
@@ -29,24 +33,24 @@ class Roi(Model):
     Image pixel ``(u, v)`` is full-sensor pixel ``(u + x_offset, v + y_offset)``.
     """
 
-    x_offset: Annotated[int, Field(ge=0)] = 0
-    y_offset: Annotated[int, Field(ge=0)] = 0
+    x_offset: Offset = 0
+    y_offset: Offset = 0
 
 
 class CameraRecord(Model):
     """What a ``sensor_msgs/CameraInfo`` message (or a simulated camera) says about the sensor."""
 
-    width: Annotated[int, Field(ge=0)] | None = Field(
+    width: Annotated[int, Field(ge=0, le=SENSOR_BOUND)] | None = Field(
         default=None, description="full sensor width, px"
     )
-    height: Annotated[int, Field(ge=0)] | None = Field(
+    height: Annotated[int, Field(ge=0, le=SENSOR_BOUND)] | None = Field(
         default=None, description="full sensor height, px"
     )
     K: Matrix3 | None = Field(
         default=None, description="intrinsics as recorded (not used by the planner)"
     )
     distortion_model: str | None = None
-    D: list[FiniteFloat] | None = None
+    D: Annotated[list[FiniteFloat], Field(max_length=64)] | None = None
     frame_id: str | None = None
 
 
@@ -76,22 +80,20 @@ class StillSegmentRecord(Model):
 class CapturedImage(Model):
     """One learning image."""
 
-    file: str = Field(description="image file, relative to the capture file")
-    width: Annotated[int, Field(gt=0)]
-    height: Annotated[int, Field(gt=0)]
+    file: str = Field(max_length=4096, description="image file, relative to the capture file")
+    width: Side
+    height: Side
     encoding: str = Field(description="as received: mono8, bgr8, rgb8, png or jpeg")
     roi: Roi = Field(default_factory=Roi)
-    index: Annotated[int, Field(ge=0)] | None = Field(
-        None, description="0-based message index on the topic"
+    index: Count | None = Field(None, description="0-based message index on the topic")
+    stamp_ns: Annotated[int, Field(ge=-(2**63), lt=2**63)] | None = Field(
+        default=None, description="header stamp, ns"
     )
-    stamp_ns: int | None = Field(default=None, description="header stamp, ns")
-    bag_time_s: FiniteFloat | None = Field(
-        default=None, description="log time from the bag's start, s"
-    )
+    bag_time_s: Seconds | None = Field(default=None, description="log time from the bag's start, s")
     camera: CameraRecord | None = Field(
         default=None, description="the CameraInfo nearest in time, if any"
     )
-    joints: list[FiniteFloat] | None = Field(
+    joints: Annotated[list[Radians], Field(max_length=64)] | None = Field(
         default=None, description="simulated robot joints, rad"
     )
     segment: StillSegmentRecord | None = Field(
@@ -167,87 +169,87 @@ def capture_of(entries: Mapping[str, CapturedImage], source: CaptureSource) -> C
     return Capture(images=CaptureImages(**dict(entries)), source=source)
 
 
-def write_capture(directory: Path, capture: Capture, files: Mapping[str, bytes]) -> Path:
-    """Write the image files, then ``capture.json``; each atomically, none left on failure.
+def capture_paths(directory: Path, capture: Capture) -> list[Path]:
+    """The files :func:`write_capture` writes: the images, then ``capture.json``."""
+    return [directory / img.file for img in capture.roles().values()] + [directory / CAPTURE_NAME]
+
+
+def write_capture(
+    directory: Path,
+    capture: Capture,
+    files: Mapping[str, bytes],
+    outputs: Outputs | None = None,
+) -> Path:
+    """Write the image files and ``capture.json``: all of them or none.
 
     Args:
         directory: output directory (created).
         capture: the capture model; its file names must be the keys of ``files``.
         files: encoded image bytes by file name (relative to ``directory``).
+        outputs: the command's transaction to stage into (committed by the caller);
+            without it, the capture is committed on its own.
 
     Returns:
         The path of the capture file.
     """
-    written: list[Path] = []
     target = directory / CAPTURE_NAME
-    try:
+    with Outputs() as own:
+        outs = own if outputs is None else outputs
+        for path in capture_paths(directory, capture):
+            if path not in outs.paths:
+                outs.file(path)
         for name, data in files.items():
-            path = directory / name
-            with atomic_path(path) as tmp:
-                tmp.write_bytes(data)
-            written.append(path)
-        write_model(target, capture)
-    except OSError as err:
-        for path in written:
-            path.unlink(missing_ok=True)
-        raise StageError(f"cannot write: {err.strerror}", directory) from None
-    except BaseException:
-        for path in written:
-            path.unlink(missing_ok=True)
-        raise
+            outs.write_bytes(directory / name, data)
+        outs.write_model(target, capture)
+        if outputs is None:
+            outs.commit()
     return target
 
 
 class CaptureWriter:
     """Writes image files one at a time (bounded memory), then ``capture.json``; all or none.
 
-    Use as a context manager: on any exception (or without :meth:`commit`), every file it
-    wrote is removed again.
+    Every file is staged beside its destination in one output transaction
+    (:class:`~vplan_cli.io.files.Outputs`) and renamed when :meth:`commit` writes
+    ``capture.json``: an earlier capture in the directory stays whole until then, and
+    whole if anything fails (the files of this run are the only ones removed).
     """
 
-    def __init__(self, directory: Path) -> None:
-        """Write into ``directory`` (created)."""
+    def __init__(self, directory: Path, inputs: list[Path] | None = None) -> None:
+        """Write into ``directory`` (created); ``inputs`` may not be overwritten."""
         self.directory = directory
         self.written: list[Path] = []
         self.target: Path | None = None
+        self._outputs = Outputs(inputs or [])
+        self._outputs.file(directory / CAPTURE_NAME, "--out")
+        self._outputs.check()
 
     def __enter__(self) -> CaptureWriter:
         """Start writing."""
         return self
 
     def add(self, name: str, data: bytes) -> None:
-        """Write one file (relative name) atomically.
+        """Stage one file (relative name).
 
         Raises:
             StageError: it cannot be written.
         """
         path = self.directory / name
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with atomic_path(path) as tmp:
-                tmp.write_bytes(data)
-        except OSError as err:
-            raise StageError(f"cannot write {name}: {err.strerror}", self.directory) from None
+        self._outputs.file(path, "--out")
+        self._outputs.write_bytes(path, data)
         self.written.append(path)
 
     def commit(self, capture: Capture) -> Path:
-        """Write ``capture.json`` last; the capture is complete."""
+        """Stage ``capture.json`` and rename every file into place; the capture is complete."""
         target = self.directory / CAPTURE_NAME
-        try:
-            write_model(target, capture)
-        except OSError as err:
-            raise StageError(f"cannot write: {err.strerror}", self.directory) from None
+        self._outputs.write_model(target, capture)
+        self._outputs.commit()
         self.target = target
         return target
 
     def __exit__(self, *exc: object) -> None:
-        """Remove what was written unless committed."""
-        if self.target is None:
-            for path in reversed(self.written):
-                path.unlink(missing_ok=True)
-                with suppress(OSError):
-                    if path.parent != self.directory:
-                        path.parent.rmdir()
+        """Remove every temporary; nothing is renamed unless committed."""
+        self._outputs.abort()
 
 
 def read_capture(path: Path) -> Capture:

@@ -8,23 +8,19 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from vplan_cli.core.roles import REQUIRED_ROLES, ROLES, Role
-from vplan_cli.io.common import Model
+from vplan_cli.io.common import MAX_FEATURES, SENSOR_BOUND, Id, Model, Pixel
+
+Sensor = Annotated[int, Field(gt=0, le=SENSOR_BOUND)]
 
 __all__ = ["REQUIRED_ROLES", "ROLES", "Role"]
 
 T = TypeVar("T")
 
 
-PIXEL_BOUND = 1e7
-"""No sensor is this large: a coordinate beyond it is a unit or file error."""
-
-Pixel = Annotated[float, Field(ge=-PIXEL_BOUND, le=PIXEL_BOUND, allow_inf_nan=False)]
-
-
 class ImagePoint(Model):
     """One feature in one image, in full-sensor pixel coordinates."""
 
-    id: Annotated[int, Field(ge=0)]
+    id: Id
     u: Pixel
     v: Pixel
 
@@ -32,13 +28,13 @@ class ImagePoint(Model):
 class ImageFeatures(Model):
     """The points of one image; their order is not significant."""
 
-    points: list[ImagePoint]
-    unrefined: list[Annotated[int, Field(ge=0)]] = Field(
+    points: list[ImagePoint] = Field(max_length=MAX_FEATURES)
+    unrefined: list[Id] = Field(
         default_factory=list,
         description="ids whose sub-pixel refinement failed in this image (vplan extract): "
         "their points come from the detector's own corners, less accurate",
     )
-    frames: Annotated[int, Field(ge=1)] | None = Field(
+    frames: Annotated[int, Field(ge=1, lt=2**63)] | None = Field(
         default=None,
         description="frames of a still segment the points are the mean of (capture --still)",
     )
@@ -90,8 +86,8 @@ class Images(RoleImages[ImageFeatures]):
 class ImageSize(Model):
     """The full sensor size the pixel coordinates refer to."""
 
-    width: Annotated[int, Field(gt=0)]
-    height: Annotated[int, Field(gt=0)]
+    width: Sensor
+    height: Sensor
 
 
 class Features(Model):

@@ -35,7 +35,7 @@ from vplan_cli.io.bags import (
     writing_typestore,
     wrong_type,
 )
-from vplan_cli.io.files import atomic_path
+from vplan_cli.io.files import Outputs, atomic_path, is_ros2_bag_dir
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -248,15 +248,22 @@ def write_image_bag(
     compressed_topic: str | None = COMPRESSED_TOPIC,
     compressed_format: str = "png",
     camera_info_topic: str | None = CAMERA_INFO_TOPIC,
+    outputs: Outputs | None = None,
 ) -> None:
     """Record frames as Image (+ CompressedImage, + CameraInfo) messages, atomically.
+
+    With ``outputs`` the bag is staged in that transaction (committed by the caller). An
+    existing directory is replaced only if it holds nothing but a ROS2 bag.
 
     Raises:
         StageError: the bag cannot be written.
     """
     ts = writing_typestore(storage)
     try:
-        with atomic_path(path) as tmp:
+        kind = None if storage == "ros1" else "ROS2 bag"
+        with atomic_path(
+            path, directory_kind=kind, own_kind=is_ros2_bag_dir, outputs=outputs
+        ) as tmp:
             writer = open_writer(tmp, storage)
             serialize = ts.serialize_ros1 if storage == "ros1" else ts.serialize_cdr
             with writer:
@@ -285,7 +292,7 @@ def write_image_bag(
                         msg = _compressed_msg(ts, head, frame.image, compressed_format)
                         writer.write(comp_conn, frame.stamp_ns, serialize(msg, COMPRESSED))
     except OSError as err:
-        raise StageError(f"cannot write bag: {err.strerror or err}", path) from None
+        raise StageError(f"cannot write bag: {err.strerror or type(err).__name__}", path) from None
     except write_failures() as err:
         raise StageError(f"cannot write bag: {one_line(err)}", path) from None
 

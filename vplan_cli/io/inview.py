@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Literal
@@ -13,7 +10,6 @@ import numpy as np
 from pydantic import Field, FiniteFloat
 
 from vplan_cli.core.visibility import ImageRectangle, KeptInViewPlan, Visibility
-from vplan_cli.errors import StageError
 from vplan_cli.io.common import Model, Vec2, Vec3
 from vplan_cli.io.features import ImageSize
 from vplan_cli.io.params import Params
@@ -161,41 +157,18 @@ def parse_image_size(text: str) -> tuple[int, int]:
 
 
 def commit_together(writers: list[tuple[Path, Callable[[Path], None]]]) -> None:
-    """Write several outputs all or none: each staged beside its destination, renamed last.
+    """Write several outputs all or none, through the one output transaction (io/files).
 
-    ``writers`` pairs each destination with ``write(tmp_path)``. Nothing is renamed until
-    every writer succeeded; if a rename fails, the destinations already replaced are put
-    back as they were. The temporaries are removed on every exit.
+    ``writers`` pairs each destination with ``write(tmp_path)``.
     """
-    staging: list[Path] = []
-    try:
-        staged: list[tuple[Path, Path]] = []
+    from vplan_cli.io.files import Outputs
+
+    with Outputs() as outs:
+        for dest, _ in writers:
+            outs.file(dest)
         for dest, write in writers:
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            folder = Path(tempfile.mkdtemp(prefix=f".{dest.name}.", dir=dest.parent))
-            staging.append(folder)
-            tmp = folder / dest.name
-            write(tmp)
-            staged.append((tmp, dest))
-        done: list[tuple[Path, Path | None]] = []
-        try:
-            for tmp, dest in staged:
-                backup = None
-                if dest.exists():
-                    backup = tmp.with_name(f"{tmp.name}.old")
-                    os.replace(dest, backup)
-                done.append((dest, backup))
-                os.replace(tmp, dest)
-        except OSError as err:
-            for put, backup in reversed(done):
-                if backup is not None:
-                    os.replace(backup, put)
-                else:
-                    put.unlink(missing_ok=True)
-            raise StageError(f"cannot write: {err.strerror}", dest) from None
-    finally:
-        for folder in staging:
-            shutil.rmtree(folder, ignore_errors=True)
+            write(outs.stage(dest))
+        outs.commit()
 
 
 def plan_params_in_view(prm: Params, sigmas: np.ndarray, rect: ImageRectangle) -> KeptInViewPlan:

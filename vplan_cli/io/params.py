@@ -8,8 +8,16 @@ import numpy as np
 from pydantic import Field, FiniteFloat, model_validator
 
 from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
-from vplan_cli.io.common import Matrix3, Model, Vec2, Vec3
+from vplan_cli.io.common import MAX_FEATURES, Id, Matrix3, Model, PixelPoint, Vec3
 from vplan_cli.io.features import ImageSize
+
+DEPTH_BOUND = 1e6
+"""Scaled depths (mean initial depth 1): a ratio beyond this is no rigid scene."""
+
+CONDITION_BOUND = 1e12
+"""Largest condition number of ``G01`` and ``normalisation`` that the planner can invert."""
+
+Depth = Annotated[float, Field(gt=0, le=DEPTH_BOUND, allow_inf_nan=False)]
 
 if TYPE_CHECKING:
     from vplan_cli.core import refinement
@@ -83,13 +91,11 @@ class Params(Model):
     format: Literal["vplan.params"] = "vplan.params"
     version: Literal[1] = 1
     center: Center
-    ids: list[Annotated[int, Field(ge=0)]] = Field(min_length=6)
-    initial_points: list[Vec2] = Field(description="observed p_i^0, pixels, in ids order")
-    desired_points: list[Vec2] = Field(description="observed p_i^1, pixels, in ids order")
-    initial_depths: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] = Field(
-        description="z_i^0 up to scale (mean 1)"
-    )
-    desired_depths: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]]
+    ids: list[Id] = Field(min_length=6, max_length=MAX_FEATURES, description="unique")
+    initial_points: list[PixelPoint] = Field(description="observed p_i^0, pixels, in ids order")
+    desired_points: list[PixelPoint] = Field(description="observed p_i^1, pixels, in ids order")
+    initial_depths: list[Depth] = Field(description="z_i^0 up to scale (mean 1), <= 1e6")
+    desired_depths: list[Depth]
     G01: Matrix3 = Field(description="projective rotation, eq. (11), pixel frame, eigenvalue 1")
     g0: Vec3 = Field(
         description="virtual image point of the centre, eq. (12), pixel homogeneous, depth scale"
@@ -112,9 +118,22 @@ class Params(Model):
     @model_validator(mode="after")
     def _lengths(self) -> Params:
         n = len(self.ids)
+        if len(set(self.ids)) != n:
+            dup = sorted({i for i in self.ids if self.ids.count(i) > 1})
+            msg = f"ids: duplicate ids {dup}"
+            raise ValueError(msg)
         for name in ("initial_points", "desired_points", "initial_depths", "desired_depths"):
             if len(getattr(self, name)) != n:
                 msg = f"{name} has {len(getattr(self, name))} entries, ids has {n}"
+                raise ValueError(msg)
+        for name in ("G01", "normalisation"):
+            cond = float(np.linalg.cond(np.asarray(getattr(self, name), dtype=float)))
+            if not cond < CONDITION_BOUND:
+                msg = (
+                    f"{name} is singular or nearly (condition number {cond:.3g} >= "
+                    f"{CONDITION_BOUND:g}): "
+                    "not a reconstruction; rerun vplan reconstruct"
+                )
                 raise ValueError(msg)
         return self
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.bags import BagStorage, header, open_writer, write_failures, writing_typestore
-from vplan_cli.io.files import atomic_path
+from vplan_cli.io.files import Outputs, atomic_path, is_ros2_bag_dir
 
 if TYPE_CHECKING:
     from rosbags.typesys.store import Msg
@@ -99,18 +99,28 @@ def check_log_target(path: Path) -> None:
     """Refuse a log path that would replace something that is not a bag.
 
     Raises:
-        InputError: ``path`` is an existing directory where a file bag is asked for, or
-            an existing directory that is not a ROS2 bag.
+        InputError: ``path`` is an existing directory where a file bag is asked for, an
+            existing directory that is not a ROS2 bag, or a name with another suffix
+            (``run.json`` would become a bag directory).
     """
     if path.is_dir():
         if bag_kind(path) != "ros2-dir":
             raise InputError("is a directory, expected a bag file name", path)
-        if not (path / "metadata.yaml").is_file():
+        if any(path.iterdir()) and not is_ros2_bag_dir(path):
             raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
+    elif path.suffix not in ("", ".bag", ".mcap"):
+        msg = (
+            f"a bag log is named *.bag (ROS1), *.mcap (ROS2 file) or without a suffix "
+            f"(ROS2 directory), not *{path.suffix}"
+        )
+        raise InputError(msg, path)
 
 
 def write_run_log(
-    path: Path, record: RunRecord, progress: Callable[[int, int], None] | None = None
+    path: Path,
+    record: RunRecord,
+    progress: Callable[[int, int], None] | None = None,
+    outputs: Outputs | None = None,
 ) -> None:
     """Write ``record`` as a bag at ``path`` atomically (a temp path renamed at the end).
 
@@ -118,6 +128,7 @@ def write_run_log(
         path: output; its name selects the format (:func:`bag_kind`).
         record: the run.
         progress: called as ``progress(done, total)`` every few hundred iterations.
+        outputs: the command's transaction to stage the bag in (committed by the caller).
 
     Raises:
         InputError: ``path`` is an existing directory that is not a ROS2 bag, or an
@@ -127,7 +138,10 @@ def write_run_log(
     check_log_target(path)
     kind = bag_kind(path)
     try:
-        with atomic_path(path) as tmp:
+        directory_kind = "ROS2 bag" if kind == "ros2-dir" else None
+        with atomic_path(
+            path, directory_kind=directory_kind, own_kind=is_ros2_bag_dir, outputs=outputs
+        ) as tmp:
             if kind == "ros1" or kind == "ros2-dir":
                 _write(tmp, kind, record, progress)
             else:
@@ -136,9 +150,9 @@ def write_run_log(
                 (bagdir / "rosbag2.mcap").replace(tmp)
                 shutil.rmtree(bagdir)
     except OSError as err:
-        raise StageError(f"cannot write bag: {err}", path) from None
+        raise StageError(f"cannot write bag: {err.strerror or type(err).__name__}", path) from None
     except write_failures() as err:
-        raise StageError(f"cannot write bag: {err}", path) from None
+        raise StageError(f"cannot write bag: {type(err).__name__}", path) from None
 
 
 def _write(

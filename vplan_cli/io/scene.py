@@ -6,10 +6,32 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, FiniteFloat, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from vplan_cli.core.simulation import LearningMotions
-from vplan_cli.io.common import Matrix3, Model, Pose, Vec3
+from vplan_cli.io.common import (
+    MAX_FEATURES,
+    SENSOR_BOUND,
+    Id,
+    Matrix3,
+    Model,
+    Pose,
+    Position,
+    Radians,
+    Vec3,
+)
+
+FOCAL_BOUND_PX = 1e6
+"""Focal lengths, skew and principal point of ``K``, px (a 1e6 px focal length is a telescope)."""
+
+MARKER_BOUND_M = 10.0
+"""Marker side, m."""
+
+BLUR_BOUND_PX = 25.0
+"""Gaussian blur sigma, px: beyond, the tags are smeared into the background (and OpenCV's
+kernel takes minutes, then crashes near 1e4)."""
+
+Sensor = Annotated[int, Field(gt=0, le=SENSOR_BOUND)]
 
 APRILTAG_36H11_COUNT = 587
 """Number of ids in the AprilTag 36h11 family."""
@@ -19,11 +41,13 @@ class Camera(Model):
     """A pinhole camera fixed in the robot base frame (eye-to-hand)."""
 
     K: Matrix3 = Field(
-        description="intrinsics, upper triangular with K[2] = [0, 0, 1]; skew allowed"
+        description="intrinsics, upper triangular with K[2] = [0, 0, 1]; skew allowed; "
+        f"focal lengths in [1, {FOCAL_BOUND_PX:g}] px, |skew|, |principal point| <= "
+        f"{FOCAL_BOUND_PX:g} px"
     )
     pose: Pose = Field(description="bTc: the camera frame in the robot base frame")
-    width: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor width, px")
-    height: Annotated[int, Field(gt=0)] | None = Field(None, description="sensor height, px")
+    width: Sensor | None = Field(None, description=f"sensor width, px (<= {SENSOR_BOUND})")
+    height: Sensor | None = Field(None, description=f"sensor height, px (<= {SENSOR_BOUND})")
 
     @field_validator("K")
     @classmethod
@@ -31,21 +55,32 @@ class Camera(Model):
         if K[1][0] != 0 or K[2] != [0, 0, 1] or K[0][0] <= 0 or K[1][1] <= 0:
             msg = "must be upper triangular with positive focal lengths and last row [0, 0, 1]"
             raise ValueError(msg)
+        for r, c in ((0, 0), (1, 1)):
+            if not 1 <= K[r][c] <= FOCAL_BOUND_PX:
+                bound = f"[1, {FOCAL_BOUND_PX:g}] px"
+                msg = f"K[{r}][{c}] = {K[r][c]:g}: a focal length must be in {bound}"
+                raise ValueError(msg)
+        for r, c in ((0, 1), (0, 2), (1, 2)):
+            if abs(K[r][c]) > FOCAL_BOUND_PX:
+                msg = f"K[{r}][{c}] = {K[r][c]:g}: must be within +-{FOCAL_BOUND_PX:g} px"
+                raise ValueError(msg)
         return K
 
 
 class FeaturePoint(Model):
     """A feature point rigidly attached to the end-effector."""
 
-    id: Annotated[int, Field(ge=0)]
-    position: Vec3 = Field(description="in the end-effector frame, metres")
+    id: Id
+    position: Position = Field(description="in the end-effector frame, metres")
 
 
 class AxisAngle(Model):
     """A rotation about an axis through the end-effector origin."""
 
     axis: Vec3 = Field(description="in the initial end-effector frame; need not be unit")
-    angle_deg: FiniteFloat
+    angle_deg: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = Field(
+        description="degrees, in [-360, 360]"
+    )
 
     @field_validator("axis")
     @classmethod
@@ -65,7 +100,9 @@ class AxisAngle(Model):
 class Learning(Model):
     """The learning motions from the initial pose (paper §2.1–2.2); the paper leaves them open."""
 
-    translation: Vec3 = Field(description="pure translation, initial end-effector frame, metres")
+    translation: Position = Field(
+        description="pure translation, initial end-effector frame, metres"
+    )
     rotation: AxisAngle = Field(description="pure rotation about the end-effector origin")
     rotation2: AxisAngle | None = Field(
         None, description="a second pure rotation about a different axis (--center origin)"
@@ -82,11 +119,11 @@ class Robot(Model):
         description="shift the base down by d1 so that the model matches the 1996 MATLAB "
         "toolbox used by the paper (docs/pitfalls.md)",
     )
-    q_initial: Annotated[list[FiniteFloat], Field(min_length=6, max_length=6)] = Field(
-        description="initial joints, rad"
+    q_initial: Annotated[list[Radians], Field(min_length=6, max_length=6)] = Field(
+        description="initial joints, rad (|each| <= 4 pi)"
     )
-    joint_limits: list[Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]] | None = (
-        Field(None, description="[lower, upper] per joint, rad; default (-pi, pi)")
+    joint_limits: list[Annotated[list[Radians], Field(min_length=2, max_length=2)]] | None = Field(
+        None, description="[lower, upper] per joint, rad (|each| <= 4 pi); default (-pi, pi)"
     )
 
     @field_validator("joint_limits")
@@ -112,7 +149,7 @@ class Robot(Model):
 class Tag(Model):
     """A square fiducial whose centre is the feature point of the same id."""
 
-    id: Annotated[int, Field(ge=0)]
+    id: Id
     normal: Vec3 = Field(description="outward normal of the tag face, end-effector frame")
     up: Vec3 = Field(
         description="direction from the tag centre towards its top edge as the tag is read, "
@@ -136,13 +173,13 @@ class Markers(Model):
     """Fiducials that let a scene be rendered as images (AprilTag 36h11, docs/contract.md)."""
 
     dictionary: Literal["apriltag_36h11"] = "apriltag_36h11"
-    size_m: Annotated[float, Field(gt=0)] = Field(
-        description="black square side (8 of the tag's 10 cells), metres"
+    size_m: Annotated[float, Field(gt=0, le=MARKER_BOUND_M, allow_inf_nan=False)] = Field(
+        description=f"black square side (8 of the tag's 10 cells), metres (<= {MARKER_BOUND_M:g})"
     )
     quiet_zone_cells: Annotated[int, Field(ge=1, le=8)] = Field(
         1, description="white border around the black square, in tag cells (size_m / 8)"
     )
-    tags: list[Tag] = Field(min_length=1)
+    tags: list[Tag] = Field(min_length=1, max_length=APRILTAG_36H11_COUNT)
 
     @field_validator("tags")
     @classmethod
@@ -160,10 +197,12 @@ class Markers(Model):
 class Imaging(Model):
     """Image formation settings for rendered scenes."""
 
-    noise_grey: Annotated[float, Field(ge=0)] = Field(
-        0.0, description="sensor noise sigma, grey levels"
+    noise_grey: Annotated[float, Field(ge=0, le=255, allow_inf_nan=False)] = Field(
+        0.0, description="sensor noise sigma, grey levels (<= 255)"
     )
-    blur_px: Annotated[float, Field(ge=0)] = Field(0.0, description="Gaussian blur sigma, px")
+    blur_px: Annotated[float, Field(ge=0, le=BLUR_BOUND_PX, allow_inf_nan=False)] = Field(
+        0.0, description=f"Gaussian blur sigma, px (<= {BLUR_BOUND_PX:g})"
+    )
     background_grey: Annotated[int, Field(ge=0, le=255)] = 128
     supersample: Annotated[int, Field(ge=1, le=32)] = Field(
         8, description="anti-aliasing: s x s point samples of the ideal tags per pixel"
@@ -176,7 +215,7 @@ class Scene(Model):
     name: str
     description: str | None = None
     camera: Camera
-    features: list[FeaturePoint] = Field(min_length=1)
+    features: list[FeaturePoint] = Field(min_length=1, max_length=MAX_FEATURES)
     initial_pose: Pose = Field(description="bT0: initial end-effector pose in the base frame")
     desired_pose: Pose = Field(description="bT1: desired end-effector pose in the base frame")
     learning: Learning

@@ -144,7 +144,7 @@ def capture_stills(
 
     files: dict[str, list[str]] = {role: [] for role in roles}
     firsts: dict[str, BagImage] = {}
-    with CaptureWriter(out) as writer:
+    with CaptureWriter(out, [bag]) as writer:
         for item in stream_bag_images(
             bag, topic, camera_info_topic, wanted=role_of.__contains__, progress=write_progress
         ):

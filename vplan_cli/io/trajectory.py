@@ -11,8 +11,14 @@ import numpy as np
 from pydantic import Field, FiniteFloat
 
 from vplan_cli.errors import InputError, StageError
-from vplan_cli.io.common import Model
-from vplan_cli.io.files import atomic_output
+from vplan_cli.io.common import ID_BOUND, PIXEL_BOUND, Id, Model, Pixel
+from vplan_cli.io.files import Outputs, atomic_output
+
+MAX_STEPS = 1_000_002
+"""Steps of a trajectory (``vplan plan --points`` <= 1e6)."""
+
+SIGMA_TOL = 1e-9
+"""Tolerance of σ = 0 at step 0 and σ = 1 at the last step."""
 
 REQUIRED_COLUMNS = ("step", "sigma", "id", "u", "v")
 COLUMNS = (*REQUIRED_COLUMNS, "depth")
@@ -21,12 +27,16 @@ COLUMNS = (*REQUIRED_COLUMNS, "depth")
 class TrajectoryRow(Model):
     """One row of the trajectory CSV (the schema of the CSV's columns)."""
 
-    step: int = Field(ge=0, description="0 = initial image, N+1 = desired image")
-    sigma: FiniteFloat = Field(ge=0, le=1, description="step / (N + 1)")
-    id: int = Field(ge=0, description="feature id")
-    u: FiniteFloat = Field(description="pixels")
-    v: FiniteFloat = Field(description="pixels")
-    depth: FiniteFloat | None = Field(None, description="scaled depth z (mean initial depth 1)")
+    step: int = Field(ge=0, lt=MAX_STEPS, description="0 = initial image, N+1 = desired image")
+    sigma: FiniteFloat = Field(
+        ge=0, le=1, description="step / (N + 1): 0 at step 0, 1 at the last step"
+    )
+    id: Id = Field(description="feature id")
+    u: Pixel = Field(description="pixels")
+    v: Pixel = Field(description="pixels")
+    depth: FiniteFloat | None = Field(
+        None, gt=0, le=1e6, description="scaled depth z (mean initial depth 1)"
+    )
 
 
 @dataclass(frozen=True)
@@ -39,11 +49,11 @@ class Trajectory:
     depths: np.ndarray | None = None
 
 
-def write_trajectory(path: Path, traj: Trajectory) -> None:
-    """Write the CSV atomically (full float precision)."""
+def write_trajectory(path: Path, traj: Trajectory, outputs: Outputs | None = None) -> None:
+    """Write the CSV atomically, or staged in ``outputs`` (full float precision)."""
     S, N = traj.uv.shape[:2]
     try:
-        with atomic_output(path) as handle:
+        with atomic_output(path, outputs=outputs) as handle:
             writer = csv.writer(handle, lineterminator="\n")
             writer.writerow(COLUMNS if traj.depths is not None else REQUIRED_COLUMNS)
             for s in range(S):
@@ -62,6 +72,31 @@ def write_trajectory(path: Path, traj: Trajectory) -> None:
         raise StageError(f"cannot write: {err.strerror}", path) from None
 
 
+def _cell(text: str, name: str, lineno: int, path: Path) -> float:
+    """One number of the CSV, checked against the column's bounds."""
+    where = f"line {lineno}: {name}"
+    if name in ("step", "id"):
+        try:
+            number: float = int(text)
+        except ValueError:
+            raise InputError(f"{where}: must be an integer, got {text!r}", path) from None
+        bound = MAX_STEPS if name == "step" else ID_BOUND
+        if not 0 <= number <= bound:
+            raise InputError(f"{where}: must be in [0, {bound}], got {text}", path)
+        return number
+    try:
+        number = float(text)
+    except ValueError:
+        raise InputError(f"{where}: not a number: {text!r}", path) from None
+    if not math.isfinite(number):
+        raise InputError(f"{where}: not a finite number: {text!r}", path)
+    if name in ("u", "v") and abs(number) > PIXEL_BOUND:
+        raise InputError(f"{where}: {text} px is beyond +-{PIXEL_BOUND:g} px", path)
+    if name == "depth" and not 0 < number <= 1e6:
+        raise InputError(f"{where}: must be in (0, 1e6], got {text}", path)
+    return number
+
+
 def read_trajectory(path: Path) -> Trajectory:
     """Read and check a trajectory CSV.
 
@@ -69,7 +104,7 @@ def read_trajectory(path: Path) -> Trajectory:
         InputError: naming the file, the line and the column that is wrong.
     """
     try:
-        with path.open(newline="", encoding="utf-8") as handle:
+        with path.open(newline="", encoding="utf-8-sig") as handle:  # a BOM is not a column
             rows = list(csv.reader(handle))
     except FileNotFoundError:
         raise InputError("no such file", path) from None
@@ -91,14 +126,7 @@ def read_trajectory(path: Path) -> Trajectory:
             raise InputError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
         values: dict[str, float] = {}
         for name in (*REQUIRED_COLUMNS, *(("depth",) if has_depth else ())):
-            text = row[col[name]].strip()
-            try:
-                number = int(text) if name in ("step", "id") else float(text)
-            except ValueError:
-                raise InputError(f"line {lineno}: {name}: not a number: {text!r}", path) from None
-            if not math.isfinite(number):
-                raise InputError(f"line {lineno}: {name}: not a finite number: {text!r}", path)
-            values[name] = number
+            values[name] = _cell(row[col[name]].strip(), name, lineno, path)
         records.append(
             (
                 int(values["step"]),
@@ -111,6 +139,8 @@ def read_trajectory(path: Path) -> Trajectory:
         )
     if not records:
         raise InputError("no rows after the header", path)
+    if len(records) > MAX_STEPS * 1000:
+        raise InputError(f"more than {MAX_STEPS * 1000} rows", path)
     arr = np.array(records, dtype=float)
     steps = np.unique(arr[:, 0]).astype(int)
     if steps[0] != 0 or not np.array_equal(steps, np.arange(len(steps))):
@@ -130,6 +160,16 @@ def read_trajectory(path: Path) -> Trajectory:
         raise InputError("sigma: differs between rows of the same step", path)
     if np.any(np.diff(sig[:, 0]) < 0) or sig[0, 0] < 0 or sig[-1, 0] > 1:
         raise InputError("sigma: must rise from 0 to 1 with the step", path)
+    if S < 2:
+        raise InputError(
+            "has one step only: a trajectory runs from step 0 to the desired image", path
+        )
+    if abs(sig[0, 0]) > SIGMA_TOL or abs(sig[-1, 0] - 1) > SIGMA_TOL:
+        msg = (
+            f"sigma: must be 0 at step 0 and 1 at the last step {S - 1} (the desired image), "
+            f"got {sig[0, 0]:.6g} and {sig[-1, 0]:.6g}: is the file cut off?"
+        )
+        raise InputError(msg, path)
     return Trajectory(
         sigmas=sig[:, 0].copy(),
         ids=ids,

@@ -254,7 +254,7 @@ def controller_estimate(
         intrinsics_error=errors.intrinsics_error,
         camera_rotation_error_deg=errors.camera_rotation_error_deg,
         camera_translation_error_m=errors.camera_translation_error_m,
-        depth=depth.value,
+        depth=depth,
         depth_error=errors.depth_error,
         depth_scale_m=scale,
     )
@@ -302,7 +302,7 @@ def summarise(
         time_per_iteration_us=run.wall_time_s / max(run.iterations, 1) * 1e6,
         simulated_time_s=float(run.time[-1]),
         controller=ControllerReport(
-            jacobian=jacobian.value,
+            jacobian=jacobian,
             inverse=settings.inverse,
             gain=settings.gain,
             step_s=settings.step,

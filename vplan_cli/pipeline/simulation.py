@@ -25,6 +25,9 @@ if TYPE_CHECKING:
 SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000
 """Header stamp of the first simulated frame."""
 
+RENDER_BYTES_PER_PIXEL = 160
+"""Peak memory of rendering one image, bytes per pixel (the float64 sample arrays)."""
+
 SIM_PERIOD_NS = 2_000_000_000
 """Time between simulated frames in a recorded bag (2 s: the robot moving between poses)."""
 
@@ -213,6 +216,13 @@ def render_learning(
     cam = scene.camera
     if cam.width is None or cam.height is None:
         raise InputError("camera.width and camera.height are needed to render the markers")
+    from vplan_cli.core.memory import check_memory
+
+    check_memory(
+        cam.width * cam.height * RENDER_BYTES_PER_PIXEL,
+        f"rendering a {cam.width}x{cam.height} image",
+        "use a smaller camera.width and camera.height",
+    )
     joints: dict[str, np.ndarray] = {}
     if scene.robot is not None:
         joints = robot_through_poses(

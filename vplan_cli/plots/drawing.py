@@ -29,6 +29,7 @@ from vplan_cli.plots import run_metrics as rm
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
+    from vplan_cli.io.files import Outputs
     from vplan_cli.io.runlog_reader import RunLog
     from vplan_cli.io.scene import Scene
     from vplan_cli.io.trajectory import Trajectory
@@ -310,6 +311,7 @@ def draw_figures(
     dpi: int = 150,
     paper: bool = False,
     advance: Callable[[], None] | None = None,
+    outputs: Outputs | None = None,
 ) -> FiguresResult:
     """Draw every figure into ``out``: all of them appear, or none does.
 
@@ -322,6 +324,8 @@ def draw_figures(
         dpi: resolution of raster output.
         paper: also write the paper's figures by number (``fig2`` … ``fig12``).
         advance: called once per figure drawn (progress).
+        outputs: the command's output transaction to stage the figures in (the caller
+            commits); without it they are committed together when drawn.
 
     Returns:
         The files written, one report per run and the runs behind the paper's figures.
@@ -342,7 +346,7 @@ def draw_figures(
     tick = advance or (lambda: None)
     assigned: dict[int, str] = {}
 
-    with fg.FigureSet(out, fmt, dpi) as figs:
+    with fg.FigureSet(out, fmt, dpi, outputs) as figs:
 
         def add(name: str, fig: Figure) -> None:
             figs.add(name, fig)

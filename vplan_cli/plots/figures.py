@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from contextlib import ExitStack, suppress
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -25,7 +24,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from vplan_cli.errors import InputError, StageError
-from vplan_cli.io.files import atomic_path
+from vplan_cli.io.files import Outputs
 
 FORMATS = ("png", "pdf", "svg")
 SIZE = (7.6, 4.6)
@@ -544,13 +543,20 @@ def error_comparison_figure(
 
 
 class FigureSet:
-    """Save figures into a directory all at once: each to a temporary file, renamed on success.
+    """Save figures into a directory all at once: staged beside their targets, renamed together.
 
-    Use as a context manager; :meth:`add` renders a figure immediately (to a temporary file
-    beside its target); the targets appear only when the ``with`` block ends without error.
+    Use as a context manager; :meth:`add` renders a figure immediately into the output
+    transaction (``outputs``, or one of its own committed when the block ends without
+    error); the targets appear only when it commits, and nothing is left when it does not.
     """
 
-    def __init__(self, directory: Path, fmt: str = "png", dpi: int = 150) -> None:
+    def __init__(
+        self,
+        directory: Path,
+        fmt: str = "png",
+        dpi: int = 150,
+        outputs: Outputs | None = None,
+    ) -> None:
         if fmt not in FORMATS:
             msg = f"unknown figure format {fmt!r}, expected one of {', '.join(FORMATS)}"
             raise InputError(msg, setting="format")
@@ -558,12 +564,10 @@ class FigureSet:
         self.fmt = fmt
         self.dpi = dpi
         self.paths: list[Path] = []
-        self._stack = ExitStack()
-        self._created = False
+        self._own = outputs is None
+        self._outputs = Outputs() if outputs is None else outputs
 
     def __enter__(self) -> FigureSet:
-        self._created = not self.directory.exists()
-        self._stack.__enter__()
         return self
 
     def __exit__(
@@ -571,30 +575,28 @@ class FigureSet:
         exc_type: type[BaseException] | None,
         exc: BaseException | None,
         tb: TracebackType | None,
-    ) -> bool:
-        failed = exc_type is not None
-        try:
-            return bool(self._stack.__exit__(exc_type, exc, tb))
-        except OSError as err:
-            failed = True
-            raise StageError(f"cannot write figures: {err.strerror}", self.directory) from None
-        finally:
-            if failed and self._created and self.directory.is_dir():
-                with suppress(OSError):
-                    self.directory.rmdir()  # only when empty: what this set created, no more
+    ) -> None:
+        if self._own:
+            try:
+                if exc_type is None:
+                    self._outputs.commit()
+            finally:
+                self._outputs.abort()
 
     def target(self, name: str) -> Path:
         """The path a figure called ``name`` is written to: ``DIR/<name>.<format>``."""
         return self.directory / f"{name}.{self.fmt}"
 
     def add(self, name: str, fig: Figure) -> Path:
-        """Render ``fig`` as ``DIR/<name>.<format>`` (appears when the set closes)."""
+        """Render ``fig`` as ``DIR/<name>.<format>`` (appears when the set commits)."""
         path = self.target(name)
         if path in self.paths:
             msg = f"two figures would be written to {path}"
             raise StageError(msg)
+        if path not in self._outputs.paths:
+            self._outputs.file(path)
+        tmp = self._outputs.stage(path)
         try:
-            tmp = self._stack.enter_context(atomic_path(path))
             fig.savefig(tmp, format=self.fmt, dpi=self.dpi)
         except OSError as err:
             raise StageError(f"cannot write: {err.strerror}", path) from None
