@@ -108,3 +108,37 @@ def test_bad_json_is_an_input_error(tmp_path: Path) -> None:
     path.write_text('{"images": {}}')
     with pytest.raises(InputError, match=r"images.initial: Field required"):
         read_capture(path)
+
+
+def test_capture_writer_keeps_an_earlier_capture_until_it_commits(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+
+    from tests.io.test_outputs import snapshot, temporaries
+    from vplan_cli.errors import StageError
+    from vplan_cli.io.capture import CaptureWriter
+
+    png = encode_png(np.zeros((6, 8), np.uint8))
+    with CaptureWriter(tmp_path) as writer:
+        for role in ("initial", "translated", "desired"):
+            writer.add(f"{role}.png", png)
+        writer.commit(_capture())
+    before = snapshot(tmp_path)
+    real = os.rename
+    failed: list[bool] = []
+
+    def failing(src: object, dst: object) -> None:  # the first rename onto capture.json
+        if Path(str(dst)).name == "capture.json" and not failed:
+            failed.append(True)
+            raise PermissionError(13, "Permission denied")
+        real(src, dst)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "rename", failing)
+    with pytest.raises(StageError, match="Permission denied"), CaptureWriter(tmp_path) as writer:
+        for role in ("initial", "translated", "desired"):
+            writer.add(f"{role}.png", encode_png(np.full((6, 8), 9, np.uint8)))
+        writer.commit(_capture())
+    monkeypatch.undo()
+    assert snapshot(tmp_path) == before  # the earlier images are whole, none deleted
+    assert temporaries(tmp_path) == []
