@@ -178,6 +178,9 @@ def servo(
     Exit 0 when converged, 3 when the run ended without converging (log and summary
     are written either way).
     """
+    if math.isfinite(final_threshold) and math.isfinite(threshold) and final_threshold > threshold:
+        msg = f"must not exceed --threshold ({threshold:g} px), got {final_threshold:g}"
+        raise UsageError(msg, "--final-threshold")
     if damping is not None and inverse is not InverseChoice.dls:
         raise UsageError("applies to --inverse dls only", "--damping")
     _check_bounds(
