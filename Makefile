@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -96,6 +96,23 @@ demo-workcell: $(STAMP)
 EDGE   ?= data/scenes/workcell_edge.json
 IV     := $(OUT)/inview
 MARGIN ?= 20
+LENS_SCENE  ?= data/scenes/workcell_lens.json
+LN          := $(OUT)/lens
+
+demo-lens: $(STAMP)
+	$(VPLAN) simulate $(LENS_SCENE) --out $(LN)/sim --bag $(LN)/cell.bag
+	$(VPLAN) capture $(LN)/cell.bag --topic /camera/image_raw --camera-info /camera/camera_info \
+	  --frame initial=0 --frame translated=1 --frame rotated=2 --frame desired=3 --frame rotated2=4 \
+	  --out $(LN)/capture
+	$(VPLAN) extract $(LN)/capture/capture.json --out $(LN)/features.json
+	$(VPLAN) reconstruct $(LN)/features.json --out $(LN)/params.json
+	$(VPLAN) plan $(LN)/params.json --points $(POINTS) --out $(LN)/trajectory.csv
+	$(VPLAN) servo $(LN)/trajectory.csv --scene $(LENS_SCENE) --out $(LN)/run.mcap --summary $(LN)/summary.json
+	$(VPLAN) simulate $(LENS_SCENE) --out $(LN)/uncalibrated --omit-lens
+	$(VPLAN) reconstruct $(LN)/uncalibrated/features.json --out $(LN)/estimated.json --refine --distortion k1k2
+	$(VPLAN) plan $(LN)/estimated.json --points $(POINTS) --out $(LN)/estimated.csv
+	$(VPLAN) servo $(LN)/estimated.csv --scene $(LENS_SCENE) --out $(LN)/estimated.mcap --summary $(LN)/estimated_summary.json
+
 demo-inview: $(STAMP)
 	$(VPLAN) simulate $(EDGE) --out $(IV)/sim
 	$(VPLAN) reconstruct $(IV)/sim/features.json --out $(IV)/params.json
@@ -143,6 +160,9 @@ bench-accuracy: $(STAMP)  # several minutes: each study says when it starts
 	$(PY) benchmarks/learning_motions.py
 	@echo "bench-accuracy 4/4: centres (benchmarks/compare_centres.py)" >&2
 	$(PY) benchmarks/compare_centres.py
+
+bench-lens: $(STAMP)
+	$(PY) benchmarks/bench_lens.py
 
 clean:
 	rm -rf $(VENV) $(OUT)

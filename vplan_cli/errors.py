@@ -36,6 +36,8 @@ class Remedy(StrEnum):
     """Accept a larger offset of the trajectory's start from the scene's initial image."""
     depth_not_planned = "depth_not_planned"
     """Use constant or true depths in the estimated Jacobian instead of planned ones."""
+    fewer_lens_terms = "fewer_lens_terms"
+    """Estimate k1 alone instead of k1 and k2."""
 
 
 REMEDY_TEXT: dict[Remedy, str] = {
@@ -45,6 +47,7 @@ REMEDY_TEXT: dict[Remedy, str] = {
     Remedy.allow_missing: "allow_missing=True drops them",
     Remedy.start_tolerance: "if it is not, raise start_tolerance_px",
     Remedy.depth_not_planned: "use depth 'constant' or 'true'",
+    Remedy.fewer_lens_terms: "or estimate k1 alone (distortion='k1')",
 }
 """How the library words each remedy (the CLI has its own table, with flags)."""
 

@@ -16,6 +16,7 @@ REMEDY_FLAGS: dict[Remedy, str] = {
     Remedy.allow_missing: "--allow-missing drops them",
     Remedy.start_tolerance: "if it is not, raise --start-tolerance",
     Remedy.depth_not_planned: "use --depth constant or --depth true",
+    Remedy.fewer_lens_terms: "or estimate k1 alone (--distortion k1)",
 }
 
 SETTING_FLAGS: dict[str, str] = {
@@ -48,6 +49,7 @@ SETTING_FLAGS: dict[str, str] = {
     "min_still": "--min-still",
     "still_tolerance": "--still-tolerance",
     "workers": "--workers",
+    "distortion": "--distortion",
 }
 """Stage parameter -> the flag that sets it."""
 

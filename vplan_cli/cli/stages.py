@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from vplan_cli.cli.capture_cmd import BagStorageChoice
+from vplan_cli.core.lens import DistortionTerms
 from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
 from vplan_cli.errors import DegenerateGeometryError, InputError, UsageError, about
 
@@ -75,8 +76,19 @@ def simulate(
     move: Annotated[
         float, typer.Option("--move", help="With --fps: smooth motion between poses, s.")
     ] = 1.0,
+    omit_lens: Annotated[
+        bool,
+        typer.Option(
+            "--omit-lens",
+            help="Leave the scene camera's lens out of features.json (the points stay "
+            "distorted): an uncalibrated camera, for reconstruct --refine --distortion.",
+        ),
+    ] = False,
 ) -> None:
     """Simulate the learning images of a scene: DIR/features.json (exact projections + noise).
+
+    A scene whose camera has a lens (distortion_model, D) is seen and rendered through it,
+    and features.json records the lens in its "camera" key (unless --omit-lens).
 
     A scene with markers is also rendered: DIR/<role>.png and DIR/capture.json (imaging noise
     and blur from the scene; --noise applies to features.json only), and with --bag a bag.
@@ -114,7 +126,7 @@ def simulate(
             declare_rendered(outs, roles, out, bag, storage)
         outs.check()
         with about(scene), _busy(f"simulating {scene.name}"):
-            sim = run(scn, noise, seed, warn=lambda _text: None)  # warned after writing
+            sim = run(scn, noise, seed, warn=lambda _text: None, omit_lens=omit_lens)
         rendered = (
             []
             if sim.rendered is None
@@ -150,6 +162,15 @@ def reconstruct(
             "without --refine for the linear result.",
         ),
     ] = False,
+    distortion: Annotated[
+        DistortionTerms | None,
+        typer.Option(
+            "--distortion",
+            help="With --refine: also estimate radial lens terms (k1, or k1 and k2) about the "
+            "estimated principal point, for features files without a camera lens; refused "
+            "when the features span too little of the image to constrain them.",
+        ),
+    ] = None,
 ) -> None:
     """Recover the projective motion parameters (paper §2.1-2.3) into a params file."""
     from vplan_cli.core.memory import check_memory
@@ -176,7 +197,7 @@ def reconstruct(
                 checked("reconstruction", remedy),
                 _busy(f"reconstructing {n} features"),
             ):
-                params = run(feats, center, refine)
+                params = run(feats, center, refine, distortion)
         except DegenerateGeometryError as err:
             _blame_outlier(feats, err)
             raise
@@ -193,6 +214,14 @@ def reconstruct(
             f"({report.start} start), noise estimate "
             f"{'-' if noise is None else f'{noise:.3g}'} px"
         )
+    if report is not None and report.distortion is not None and report.distortion_std:
+        terms = ", ".join(
+            f"k{j + 1} {k:.4g} ± {sd:.2g}"
+            for j, (k, sd) in enumerate(zip(report.distortion, report.distortion_std, strict=True))
+        )
+        refined += f", lens {terms}"
+    elif params.lens is not None:
+        refined += f", points undistorted ({params.lens.distortion_model})"
     typer.echo(
         f"wrote {out}: {len(params.ids)} features, centre {params.center}, rotation "
         f"{params.rotation_angle_deg:.2f} deg, |G01 eigenvalues| "

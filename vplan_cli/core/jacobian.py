@@ -24,6 +24,7 @@ from enum import StrEnum
 import numpy as np
 
 from vplan_cli.core.geometry import homogeneous, invert, rotation_matrix, skew
+from vplan_cli.core.lens import Lens
 
 _SKEW_BASIS = skew(np.eye(3))
 """``[e_l]×`` for l = 0, 1, 2: ``[a]× = Σ_l a_l [e_l]×``."""
@@ -177,6 +178,19 @@ def depth_scale(bTc_hat: np.ndarray, bTe: np.ndarray) -> float:
     features needed). Not positive when that camera sees the end-effector behind it.
     """
     return float((invert(bTc_hat) @ bTe)[2, 3])
+
+
+def through_lens(J: np.ndarray, lens: Lens, uv: np.ndarray) -> np.ndarray:
+    """The image Jacobian of the real (distorted) pixels: ``∂p_d/∂p · J`` for every point.
+
+    ``J`` (2N, n) is the pinhole Jacobian (eq. 44) at the ideal pixels ``uv`` (N, 2); each
+    point's pair of rows is multiplied by the lens's 2x2 Jacobian there
+    (:meth:`Lens.pixel_jacobian`, ``A J_d A⁻¹``, ``A`` the affine part of ``K``).
+    """
+    N = len(uv)
+    Jp = J.reshape(N, 2, -1)
+    out: np.ndarray = np.einsum("nij,njk->nik", lens.pixel_jacobian(uv), Jp)
+    return out.reshape(2 * N, -1)
 
 
 def perturbed_intrinsics(K: np.ndarray, rel: float) -> np.ndarray:

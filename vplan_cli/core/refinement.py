@@ -659,6 +659,26 @@ class _Problem:
             gauge.append(GAUGE_WEIGHT * float(self.axis0 @ (model.origin - self.origin0)))
         return np.concatenate([*parts, gauge])
 
+    def point_derivatives(
+        self, x: np.ndarray, M: np.ndarray, X: np.ndarray, J: np.ndarray, rows: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``∂r/∂M`` (N, 2, 5) and ``∂r/∂X`` (N, 2, 3) of one image's residuals at ``X``.
+
+        A subclass with more camera parameters (lens terms, core/lens_refinement.py) fills
+        their columns of ``J`` at ``rows`` here.
+        """
+        n = len(X)
+        w = X @ M.T
+        P = np.zeros((n, 2, 3))  # d(pixel residual)/dw
+        P[:, 0, 0] = P[:, 1, 1] = 1.0 / w[:, 2]
+        P[:, :, 2] = -w[:, :2] / w[:, 2:3] ** 2
+        P /= self.scale
+        # M entries (upper triangle without M33): w1 = m0 X1 + m1 X2 + m2 X3, w2 = m3 X2 + m4 X3
+        dM = np.zeros((n, 3, 5))
+        dM[:, 0, :3] = X
+        dM[:, 1, 3:] = X[:, 1:]
+        return P @ dM, P @ M
+
     def jacobian(self, x: np.ndarray) -> np.ndarray:
         model = self.unpack(x)
         M, n = model.M, self.n
@@ -666,18 +686,9 @@ class _Problem:
         rows = np.arange(2 * n).reshape(n, 2)
         for k, role in enumerate(self.roles):
             X = model.points(role)
-            w = X @ M.T
-            P = np.zeros((n, 2, 3))  # d(pixel residual)/dw
-            P[:, 0, 0] = P[:, 1, 1] = 1.0 / w[:, 2]
-            P[:, :, 2] = -w[:, :2] / w[:, 2:3] ** 2
-            P /= self.scale
-            PM = P @ M  # d r / d X
             r = rows + 2 * n * k
-            # M entries (upper triangle without M33): w1 = m0 X1 + m1 X2 + m2 X3, w2 = m3 X2 + m4 X3
-            dM = np.zeros((n, 3, 5))
-            dM[:, 0, :3] = X
-            dM[:, 1, 3:] = X[:, 1:]
-            J[r[:, :, None], self.i_M[None, None, :]] = P @ dM
+            PdM, PM = self.point_derivatives(x, M, X, J, r)
+            J[r[:, :, None], self.i_M[None, None, :]] = PdM
             A = np.eye(3)
             if role == "translated":
                 J[r.ravel()[:, None], self.i_t] = PM.reshape(-1, 3)
@@ -934,6 +945,10 @@ class RefinementReport:
     linear_refusal: str | None = None
     """Why the linear method refused these images (the refinement started elsewhere)."""
     uncertainty: Uncertainty | None = None
+    distortion: np.ndarray | None = None
+    """Estimated radial lens terms ``[k1]`` or ``[k1, k2]`` (core/lens_refinement.py)."""
+    distortion_std: np.ndarray | None = None
+    """Their first-order standard deviations."""
 
 
 def _least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> OptimizeResult:

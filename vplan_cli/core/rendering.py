@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vplan_cli.core.geometry import invert, transform
+from vplan_cli.core.lens import Lens
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
 APRILTAG_36H11_BITS = 6
@@ -192,17 +193,36 @@ def sample_offsets(supersample: int) -> np.ndarray:
 
 
 def _coverage(
-    view: TagView, u0: int, v0: int, w: int, h: int, supersample: int
+    view: TagView, u0: int, v0: int, w: int, h: int, supersample: int, lens: Lens | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Area coverage and mean pattern value (premultiplied) of a tag over a pixel window."""
+    """Area coverage and mean pattern value (premultiplied) of a tag over a pixel window.
+
+    With a ``lens`` the window's pixels are real (distorted) ones: each pixel centre is
+    undistorted exactly and its samples through the local inverse Jacobian (the lens is
+    smooth: within half a pixel the error is ~1e-4 px).
+    """
     Hinv = np.linalg.inv(view.H)
     n = view.pattern.shape[0]
     pattern = view.pattern.astype(float)
     uu, vv = np.meshgrid(np.arange(u0, u0 + w, dtype=float), np.arange(v0, v0 + h, dtype=float))
+    Ju = None
+    if lens is not None:
+        centres = np.column_stack([uu.ravel(), vv.ravel()])
+        try:
+            ideal = lens.undistort(centres)
+        except DegenerateGeometryError as err:
+            msg = f"tag {view.id}: {err.message}"
+            raise DegenerateGeometryError(msg) from None
+        Ju = np.linalg.inv(lens.pixel_jacobian(ideal)).reshape(h, w, 2, 2)
+        uu, vv = ideal[:, 0].reshape(h, w), ideal[:, 1].reshape(h, w)
     alpha = np.zeros((h, w))
     value = np.zeros((h, w))
     for du, dv in sample_offsets(supersample):
-        us, vs = uu + du, vv + dv
+        if Ju is None:
+            us, vs = uu + du, vv + dv
+        else:
+            us = uu + Ju[..., 0, 0] * du + Ju[..., 0, 1] * dv
+            vs = vv + Ju[..., 1, 0] * du + Ju[..., 1, 1] * dv
         den = Hinv[2, 0] * us + Hinv[2, 1] * vs + Hinv[2, 2]
         x = (Hinv[0, 0] * us + Hinv[0, 1] * vs + Hinv[0, 2]) / den
         y = (Hinv[1, 0] * us + Hinv[1, 1] * vs + Hinv[1, 2]) / den
@@ -215,26 +235,40 @@ def _coverage(
     return alpha / count, value / count
 
 
+def real_outline(view: TagView, lens: Lens | None, per_edge: int = 32) -> np.ndarray:
+    """The tag's outline in real pixels: the 4 corners, or (with a lens, whose image of a
+    straight edge bends) ``4 * per_edge`` points along the edges."""
+    quad = view.outline()
+    if lens is None:
+        return quad
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)[:, None]
+    edges = np.vstack([quad[i] + t * (quad[(i + 1) % 4] - quad[i]) for i in range(4)])
+    lens.check_valid(lens.normalise(edges), f"tag {view.id}")
+    return lens.distort(edges)
+
+
 def render_tags(
     width: int,
     height: int,
     views: list[TagView],
     background_grey: float = 128.0,
     supersample: int = 8,
+    lens: Lens | None = None,
 ) -> np.ndarray:
-    """The noise-free irradiance image (float, grey levels) of the tags over the background."""
+    """The noise-free irradiance image (float, grey levels) of the tags over the background,
+    through ``lens`` when given (the views' homographies then map to its ideal pixels)."""
     if supersample < 1:
         raise InputError(f"supersample must be >= 1, got {supersample}")
     image = np.full((height, width), float(background_grey))
     for view in sorted(views, key=lambda v: -v.depth):  # far to near
-        outline = view.outline()
+        outline = real_outline(view, lens)
         u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
         v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
         u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
         v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
         if u1 <= u0 or v1 <= v0:
             continue
-        alpha, value = _coverage(view, u0, v0, u1 - u0, v1 - v0, supersample)
+        alpha, value = _coverage(view, u0, v0, u1 - u0, v1 - v0, supersample, lens)
         window = image[v0:v1, u0:u1]
         image[v0:v1, u0:u1] = window * (1.0 - alpha) + value
     return image
@@ -273,14 +307,19 @@ def _convex_overlap(a: np.ndarray, b: np.ndarray) -> bool:
 
 
 def visibility_problems(
-    width: int, height: int, views: list[TagView], margin_px: float = 2.0
+    width: int,
+    height: int,
+    views: list[TagView],
+    margin_px: float = 2.0,
+    lens: Lens | None = None,
 ) -> list[str]:
     """What keeps the tags of one image from being detected: outside the sensor, overlapping.
 
-    The outline includes the white quiet zone, which must be seen whole.
+    The outline includes the white quiet zone, which must be seen whole (with a lens, its
+    corners in real pixels).
     """
     problems = []
-    outlines = {v.id: v.outline() for v in views}
+    outlines = {v.id: v.outline() if lens is None else lens.distort(v.outline()) for v in views}
     for tag_id, quad in outlines.items():
         lo, hi = quad.min(axis=0), quad.max(axis=0)
         if (

@@ -18,8 +18,9 @@ from typing import Literal
 import numpy as np
 
 from vplan_cli.core.geometry import invert, project
-from vplan_cli.core.jacobian import FeatureJacobian
+from vplan_cli.core.jacobian import FeatureJacobian, through_lens
 from vplan_cli.core.kinematics import Manipulator
+from vplan_cli.core.lens import Lens
 from vplan_cli.core.simulation import features_in_camera
 
 
@@ -119,20 +120,30 @@ class Plant:
         K: true intrinsics.
         bTc: true camera pose in the base frame.
         model_points: (N, 3) features in the end-effector frame, in id order.
+        lens: the camera's lens (its ``K`` is ``K``); ``None`` = a pinhole. The camera then
+            records the distorted pixels, and the servo regulates those.
     """
 
     robot: Manipulator
     K: np.ndarray
     bTc: np.ndarray
     model_points: np.ndarray
+    lens: Lens | None = None
 
     def project(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pixels (N, 2) and depths (N,) of the features at joints ``q``.
+        """Pixels (N, 2) the camera records, and depths (N,), of the features at joints ``q``.
 
         Raises:
-            DegenerateGeometryError: a feature is not in front of the camera.
+            DegenerateGeometryError: a feature is not in front of the camera, or (with a
+                lens) beyond its valid radius.
         """
-        return project(self.K, features_in_camera(self.bTc, self.robot.fkine(q), self.model_points))
+        uv, z = project(
+            self.K, features_in_camera(self.bTc, self.robot.fkine(q), self.model_points)
+        )
+        if self.lens is not None:
+            self.lens.check_valid(self.lens.normalise(uv), "start image")
+            uv = self.lens.distort(uv)
+        return uv, z
 
     def _projection(self) -> np.ndarray:
         G = np.eye(4)
@@ -221,6 +232,11 @@ def servo(
 ) -> ServoRun:
     """Regulate the features through ``references`` with ``q̇ = -λ J⁺ f̃`` (eq. 45/46).
 
+    With a lens in the plant the camera records distorted pixels, the references are in
+    those pixels, and the Jacobian is chained through the lens's 2x2 Jacobian
+    (:func:`through_lens`) at the ideal pixels, which a controller that knows the lens gets
+    by undistorting what it measures (here: from the simulation, exactly).
+
     The reference nearest the start image is regulated first, but never step 0 (the
     image the robot already shows: from noisy learned images it is not exactly
     reproducible); whenever the error or the reducible error (see
@@ -251,6 +267,7 @@ def servo(
     depth_factor = float(est.depth_factor)
 
     G = plant._projection()
+    lens = None if plant.lens is None or plant.lens.is_pinhole else plant.lens
     P1 = plant._homogeneous_points()
     n = robot.n
     cap = settings.max_iterations
@@ -291,7 +308,16 @@ def servo(
             break
         p1z = zp1 / z[:, None]  # [u, v, 1, 1/z]
         uv = p1z[:, :2]
-        f = uv.reshape(-1)
+        if lens is None:
+            f = uv.reshape(-1)
+        else:
+            r = np.hypot(*lens.normalise(uv).T)
+            if not r.max() < lens.valid_radius:
+                reason = "diverged"
+                detail = f"a feature left the lens's valid region at iteration {k}"
+                k -= 1
+                break
+            f = lens.distort(uv).reshape(-1)
         if ref < 0:
             ref = first = max(nearest_reference(f, refs), min(1, last))
         e = f - refs[ref]
@@ -340,6 +366,8 @@ def servo(
         else:
             zh = ref_depths[ref] if ref_depths is not None else z * depth_factor
             J = jac_model(uv, zh, J0, T)
+        if lens is not None:
+            J = through_lens(J, lens, uv)
         if use_pinv:
             dq = np.linalg.pinv(J) @ e
         else:

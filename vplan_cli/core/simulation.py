@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vplan_cli.core.geometry import invert, project, rotation_matrix, transform
+from vplan_cli.core.lens import Lens
 from vplan_cli.errors import DegenerateGeometryError
 
 
@@ -51,19 +52,36 @@ def simulate_images(
     model_points: np.ndarray,
     noise_px: float = 0.0,
     rng: np.random.Generator | None = None,
+    lens: Lens | None = None,
 ) -> dict[str, np.ndarray]:
-    """Pixel coordinates (N, 2) of the model points in each image, plus Gaussian noise."""
+    """Pixel coordinates (N, 2) of the model points in each image, plus Gaussian noise.
+
+    With a ``lens`` (whose ``K`` is the camera's) the pinhole pixels are distorted by it:
+    the real pixels the sensor records.
+    """
     rng = rng if rng is not None else np.random.default_rng(0)
     images = {}
     for role, bTe in poses.items():
         try:
             uv, _ = project(K, features_in_camera(bTc, bTe, model_points))
+            if lens is not None:
+                uv = distort_checked(lens, uv, "feature projections")
         except DegenerateGeometryError as err:
             raise DegenerateGeometryError(f"{role} image: {err.message}") from None
         if noise_px > 0:
             uv = uv + rng.normal(0.0, noise_px, uv.shape)
         images[role] = uv
     return images
+
+
+def distort_checked(lens: Lens, uv: np.ndarray, what: str) -> np.ndarray:
+    """Real pixels of ideal pixels ``uv`` (N, 2), refusing points beyond the valid radius.
+
+    Raises:
+        DegenerateGeometryError: a point lies where the lens model folds over.
+    """
+    lens.check_valid(lens.normalise(uv), what)
+    return lens.distort(uv)
 
 
 def as_point_maps(

@@ -9,6 +9,7 @@ from pydantic import Field, field_validator
 
 from vplan_cli.core.roles import REQUIRED_ROLES, ROLES, Role
 from vplan_cli.io.common import MAX_FEATURES, SENSOR_BOUND, Id, Model, Pixel
+from vplan_cli.io.lens import CameraLens
 
 Sensor = Annotated[int, Field(gt=0, le=SENSOR_BOUND)]
 
@@ -98,6 +99,11 @@ class Features(Model):
         None,
         description="full sensor size, px, when the features came from images (the default "
         "of plan --keep-in-view)",
+    )
+    camera: CameraLens | None = Field(
+        None,
+        description="the lens the images were taken through (CameraInfo K, distortion_model, "
+        "D); when present, reconstruct undistorts the points and plan writes real pixels",
     )
 
     def roles(self) -> dict[str, ImageFeatures]:

@@ -72,6 +72,8 @@ class Frame:
         K: 3x3 intrinsics of the full sensor (CameraInfo ``k``).
         frame_id: the camera's frame id.
         colour_encoding: how a colour image is recorded (its pixels are BGR either way).
+        distortion_model: CameraInfo ``distortion_model``.
+        D: CameraInfo ``d`` (default: five zeros, no distortion).
     """
 
     image: np.ndarray
@@ -81,6 +83,8 @@ class Frame:
     K: np.ndarray | None = None
     frame_id: str = "camera"
     colour_encoding: Literal["bgr8", "rgb8"] = "bgr8"
+    distortion_model: str = "plumb_bob"
+    D: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -225,13 +229,22 @@ def _info_msg(ts: Any, storage: BagStorage, header: Any, frame: Frame) -> Any:
     )
     names = ("D", "K", "R", "P") if storage == "ros1" else ("d", "k", "r", "p")
     arrays = dict(
-        zip(names, (np.zeros(5), K.reshape(-1), np.eye(3).reshape(-1), P.reshape(-1)), strict=True)
+        zip(
+            names,
+            (
+                np.zeros(5) if frame.D is None else np.asarray(frame.D, dtype=float),
+                K.reshape(-1),
+                np.eye(3).reshape(-1),
+                P.reshape(-1),
+            ),
+            strict=True,
+        )
     )
     return ts.types[CAMERA_INFO](
         header=header,
         height=frame.sensor_size[1],
         width=frame.sensor_size[0],
-        distortion_model="plumb_bob",
+        distortion_model=frame.distortion_model,
         binning_x=0,
         binning_y=0,
         roi=roi,

@@ -10,6 +10,7 @@ from pydantic import Field, FiniteFloat, model_validator
 from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
 from vplan_cli.io.common import MAX_FEATURES, Id, Matrix3, Model, PixelPoint, Vec3
 from vplan_cli.io.features import ImageSize
+from vplan_cli.io.lens import CameraLens
 
 DEPTH_BOUND = 1e6
 """Scaled depths (mean initial depth 1): a ratio beyond this is no rigid scene."""
@@ -114,6 +115,14 @@ class RefinementReport(Model):
     plan_parameter_layout: str | None = Field(
         None, description="the order of plan_covariance's rows and columns"
     )
+    distortion: list[FiniteFloat] | None = Field(
+        None,
+        description="estimated radial terms [k1] or [k1, k2] (--distortion), about the "
+        "estimated principal point, in the estimated K's normalised units",
+    )
+    distortion_std: list[FiniteFloat] | None = Field(
+        None, description="their first-order standard deviations (from the residual RMS)"
+    )
 
     @classmethod
     def of(cls, report: refinement.RefinementReport) -> RefinementReport:
@@ -137,6 +146,10 @@ class RefinementReport(Model):
             desired_std_px=None if u is None else u.desired_std_px.tolist(),
             plan_covariance=None if u is None else u.plan_covariance.tolist(),
             plan_parameter_layout=None if u is None else PLAN_PARAMETER_LAYOUT,
+            distortion=None if report.distortion is None else report.distortion.tolist(),
+            distortion_std=None
+            if report.distortion_std is None
+            else report.distortion_std.tolist(),
         )
 
     def plan_covariance_array(self, n: int) -> np.ndarray | None:
@@ -182,6 +195,14 @@ class Params(Model):
     refinement: RefinementReport | None = Field(None, description="present when refined")
     image_size: ImageSize | None = Field(
         None, description="full sensor size, px, carried from the features file"
+    )
+    lens: CameraLens | None = Field(
+        None,
+        description="the lens the points were undistorted with: points, G01, g0, g01 are then "
+        "in its ideal pinhole pixels, and plan distorts its waypoints back through it",
+    )
+    lens_source: Literal["features", "estimated"] | None = Field(
+        None, description="features: the features file's camera; estimated: --distortion"
     )
 
     @model_validator(mode="after")

@@ -6,9 +6,11 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, FiniteFloat, field_validator, model_validator
 
+from vplan_cli.core.lens import DistortionModel, Lens
 from vplan_cli.core.simulation import LearningMotions
+from vplan_cli.errors import InputError
 from vplan_cli.io.common import (
     MAX_FEATURES,
     SENSOR_BOUND,
@@ -48,6 +50,12 @@ class Camera(Model):
     pose: Pose = Field(description="bTc: the camera frame in the robot base frame")
     width: Sensor | None = Field(None, description=f"sensor width, px (<= {SENSOR_BOUND})")
     height: Sensor | None = Field(None, description=f"sensor height, px (<= {SENSOR_BOUND})")
+    distortion_model: DistortionModel | None = Field(
+        None, description="lens distortion model (CameraInfo names); none = a pinhole"
+    )
+    D: list[FiniteFloat] | None = Field(
+        None, description="distortion coefficients, CameraInfo order (with distortion_model)"
+    )
 
     @field_validator("K")
     @classmethod
@@ -65,6 +73,23 @@ class Camera(Model):
                 msg = f"K[{r}][{c}] = {K[r][c]:g}: must be within +-{FOCAL_BOUND_PX:g} px"
                 raise ValueError(msg)
         return K
+
+    @model_validator(mode="after")
+    def _distortion(self) -> Camera:
+        if (self.distortion_model is None) != (self.D is None):
+            msg = "distortion_model and D go together (give both or neither)"
+            raise ValueError(msg)
+        try:
+            self.lens()
+        except InputError as err:
+            raise ValueError(err.message) from None
+        return self
+
+    def lens(self) -> Lens | None:
+        """The camera's lens, or ``None`` for a pinhole camera (no distortion given)."""
+        if self.distortion_model is None or self.D is None:
+            return None
+        return Lens(np.asarray(self.K, dtype=float), self.distortion_model, np.asarray(self.D))
 
 
 class FeaturePoint(Model):

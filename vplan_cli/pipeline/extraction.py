@@ -16,8 +16,10 @@ import numpy as np
 from vplan_cli.core.detection import Refinement
 from vplan_cli.errors import InputError, Remedy, Warn, warner
 from vplan_cli.io.features import Features, ImageFeatures, Images, ImageSize
+from vplan_cli.io.lens import lens_of_capture
 
 if TYPE_CHECKING:
+    from vplan_cli.core.lens import Lens
     from vplan_cli.io.capture import Capture, CapturedImage
 
 
@@ -88,8 +90,12 @@ def role_centres(
     entry: CapturedImage,
     frames: Sequence[np.ndarray],
     refinement: Refinement = Refinement.edges,
+    lens: Lens | None = None,
 ) -> RoleCentres:
     """Detect the tags in every frame of one role and estimate each tag's centre.
+
+    With the camera's ``lens`` each tag's diagonals are intersected in its ideal pixels
+    (where the tag's image is a true perspective quad) and the centre is distorted back.
 
     A segment's centre of a tag is the mean over the frames where it was refined
     (:func:`vplan_cli.core.stills.segment_estimate`): the noise shrinks as 1/sqrt(frames).
@@ -97,7 +103,7 @@ def role_centres(
     Raises:
         InputError: a frame with a tag id seen twice; no tag at all.
     """
-    from vplan_cli.core.detection import detect_tags, to_grey
+    from vplan_cli.core.detection import detect_tags, diagonal_intersection, to_grey
     from vplan_cli.core.stills import segment_estimate
 
     offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
@@ -110,9 +116,14 @@ def role_centres(
             dup = list(found.duplicates)
             name = files[k] if k < len(files) else entry.file
             raise InputError(f"images.{role} ({name}): tag ids {dup} detected more than once")
-        per_frame.append(
-            ({i: c + offset for i, c in found.centres().items()}, set(found.unrefined))
-        )
+        if lens is None:
+            centres = {i: c + offset for i, c in found.centres().items()}
+        else:
+            centres = {
+                i: lens.distort(diagonal_intersection(lens.undistort(c + offset))[None])[0]
+                for i, c in found.corners.items()
+            }
+        per_frame.append((centres, set(found.unrefined)))
         for i, why in found.unrefined.items():
             reasons.setdefault(i, why)
     if not any(c for c, _ in per_frame):
@@ -129,6 +140,7 @@ def measure_roles(
     capture: Capture,
     images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     refinement: Refinement = Refinement.edges,
+    lens: Lens | None = None,
 ) -> dict[str, RoleCentres]:
     """The tag centres of every role (one image, or the frames of a still segment).
 
@@ -139,7 +151,7 @@ def measure_roles(
     for role, entry in capture.roles().items():
         got = images[role]
         frames = [got] if isinstance(got, np.ndarray) else list(got)
-        out[role] = role_centres(role, entry, frames, refinement)
+        out[role] = role_centres(role, entry, frames, refinement, lens)
     return out
 
 
@@ -172,6 +184,9 @@ def extract(
 ) -> Extraction:
     """Find the AprilTag 36h11 centres in every image of a capture: a features file.
 
+    The camera's lens recorded in the capture (CameraInfo ``k``, ``distortion_model``, ``d``)
+    goes into the features file's ``camera``, and the centres are found through it.
+
     Args:
         capture: the capture (its ROI offsets and file names).
         images: the 8-bit image of every role of the capture (see :func:`load_images`), or
@@ -183,9 +198,11 @@ def extract(
 
     Raises:
         InputError: an image without tags or with a duplicate id; a tag missing from some
-            image (without ``allow_missing``); no tag found in every image.
+            image (without ``allow_missing``); no tag found in every image; images that
+            disagree about the lens, or an unknown distortion model.
     """
-    measured = measure_roles(capture, images, refinement)
+    camera = lens_of_capture({r: e.camera for r, e in capture.roles().items()})
+    measured = measure_roles(capture, images, refinement, None if camera is None else camera.lens())
     for role, got in measured.items():
         if got.unrefined:
             reasons = "; ".join(f"tag {i}: {why}" for i, why in sorted(got.unrefined.items()))
@@ -222,7 +239,7 @@ def extract(
         }
     )
     return Extraction(
-        features=Features(images=feature_images, image_size=_sensor_size(capture)),
+        features=Features(images=feature_images, image_size=_sensor_size(capture), camera=camera),
         dropped=tuple(dropped),
         missing={r: tuple(v) for r, v in missing.items()},
     )

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from vplan_cli.errors import InputError
+from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.params import Params
 from vplan_cli.io.trajectory import Trajectory
 
@@ -24,12 +24,14 @@ def plan(params: Params, points: int) -> Trajectory:
 
     Returns:
         The trajectory: pixels (S, N, 2) and scaled depths (S, N) (mean initial depth 1),
-        step 0 the observed initial image, step N+1 the observed desired image.
+        step 0 the observed initial image, step N+1 the observed desired image; with a
+        lens in the params, in the camera's real (distorted) pixels.
 
     Raises:
         InputError: ``points`` negative.
         DegenerateGeometryError: the geodesic of ``G01`` does not exist (θ near π), or a
-            waypoint puts a feature behind the camera.
+            waypoint puts a feature behind the camera, or (with a lens) lies beyond the
+            lens model's valid radius.
 
     With a refined params file (it records the covariance of what ``plan`` reads) the
     trajectory carries ``std_px``, each planned point's first-order standard deviation.
@@ -48,6 +50,14 @@ def plan(params: Params, points: int) -> Trajectory:
         from vplan_cli.core.planning import plan_std_px
 
         std = plan_std_px(sigmas=sigmas, covariance=covariance, **arrays)
+    if params.lens is not None:  # planned in the lens's ideal pixels: back to real ones
+        from vplan_cli.core.lens import distort_path
+
+        lens = params.lens.lens()
+        if std is not None:  # first order: the lens's 2x2 Jacobian scales each point's spread
+            J = lens.pixel_jacobian(planned[..., :2].reshape(-1, 2))
+            std = std * np.sqrt(np.sum(J**2, axis=(1, 2)) / 2).reshape(std.shape)
+        planned[..., :2] = distort_path(lens, planned[..., :2])
     return Trajectory(
         sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2], std_px=std
     )
@@ -78,9 +88,13 @@ def plan_in_view(
         margin_px: stay this far inside the image's edge.
         trajectory_name: the trajectory file's name, recorded in the sidecar.
 
+    With a lens in the params the search runs in its ideal pixels and the waypoints are
+    distorted back and checked against the image (the sidecar's margins are ideal pixels).
+
     Raises:
         InputError: no image size given or recorded; a bad size or margin.
-        StageError: no plan of the family stays in view (how close the best came).
+        StageError: no plan of the family stays in view (how close the best came), or the
+            lens takes one out of the image.
     """
     from vplan_cli.core.planning import sigmas_for
     from vplan_cli.core.visibility import ImageRectangle
@@ -95,6 +109,23 @@ def plan_in_view(
     sigmas = sigmas_for(points)
     result = plan_params_in_view(params, sigmas, rect)
     ids = np.asarray(params.ids)
-    planned = result.planned
+    planned = result.planned.copy()
+    if params.lens is not None:
+        # the search ran in the lens's ideal pixels (for barrel lenses a conservative stand-in
+        # for the real image); the waypoints go back to real pixels, checked there
+        from vplan_cli.core.lens import distort_path
+
+        planned[..., :2] = distort_path(params.lens.lens(), planned[..., :2])
+        u_min, u_max, v_min, v_max = rect.bounds
+        uv = planned[..., :2]
+        outside = (uv[..., 0] < u_min) | (uv[..., 0] > u_max)
+        outside |= (uv[..., 1] < v_min) | (uv[..., 1] > v_max)
+        if outside.any():
+            step, k = (int(i[0]) for i in np.nonzero(outside))
+            msg = (
+                f"through the lens, feature {int(ids[k])} leaves the {rect.width}x{rect.height} "
+                f"image at step {step} (the search kept it inside in the ideal pixels)"
+            )
+            raise StageError(msg)
     traj = Trajectory(sigmas=sigmas, ids=ids, uv=planned[..., :2], depths=planned[..., 2])
     return KeptInView(traj, PlanRecord.of(result, rect, ids, trajectory_name))

@@ -180,10 +180,13 @@ def servo_setup(
         points = np.array([by_id[int(i)] for i in traj.ids], dtype=float)  # id order
         K = np.asarray(scene.camera.K, dtype=float)
         bTc = scene.camera.pose.matrix()
-        plant = Plant(robot=robot, K=K, bTc=bTc, model_points=points)
+        lens = scene.camera.lens()
+        plant = Plant(robot=robot, K=K, bTc=bTc, model_points=points, lens=lens)
         q0 = np.asarray(scene.robot.q_initial, dtype=float)
         uv0, _ = plant.project(q0)
         uv1, _ = project(K, features_in_camera(bTc, scene.desired_pose.matrix(), points))
+        if lens is not None:
+            uv1 = lens.distort(uv1)
     start_offset = float(np.linalg.norm(traj.uv[0] - uv0, axis=1).max())
     if start_offset > start_tolerance_px:
         msg = (

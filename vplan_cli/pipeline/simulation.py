@@ -14,8 +14,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vplan_cli.core.lens import Lens
 from vplan_cli.errors import InputError, Warn, warner, within
 from vplan_cli.io.features import Features, ImageFeatures, Images, ImageSize
+from vplan_cli.io.lens import CameraLens
 
 if TYPE_CHECKING:
     from vplan_cli.io.capture import Capture
@@ -44,6 +46,7 @@ class RenderedLearning:
         height: sensor height, px.
         K: (3, 3) intrinsics of the full sensor, px.
         warnings: ``image ROLE: problem`` for every tag not wholly visible or overlapping.
+        lens: the camera's lens the images were rendered through (``None``: a pinhole).
     """
 
     images: dict[str, np.ndarray]
@@ -53,14 +56,27 @@ class RenderedLearning:
     height: int
     K: np.ndarray
     warnings: tuple[str, ...] = ()
+    lens: Lens | None = None
 
     def capture(
         self, scene: str | Path | None, bag: Path | None = None, storage: BagStorage | None = None
     ) -> Capture:
         """The capture file of these images (``ROLE.png``), naming the scene and bag they are in."""
-        from vplan_cli.io.capture import CapturedImage, CaptureSource, capture_of
+        from vplan_cli.io.capture import CameraRecord, CapturedImage, CaptureSource, capture_of
         from vplan_cli.io.imagebag import IMAGE, IMAGE_TOPIC
 
+        lens = self.lens
+        camera = (
+            None
+            if lens is None
+            else CameraRecord(
+                width=self.width,
+                height=self.height,
+                K=lens.K.tolist(),
+                distortion_model=lens.model,
+                D=lens.coefficients(),
+            )
+        )
         entries = {
             role: CapturedImage(
                 file=f"{role}.png",
@@ -71,6 +87,7 @@ class RenderedLearning:
                 stamp_ns=self.stamps_ns[role],
                 bag_time_s=(self.stamps_ns[role] - SIM_EPOCH_NS) / 1e9,
                 joints=self.joints[role].tolist() if role in self.joints else None,
+                camera=camera,
             )
             for k, role in enumerate(self.images)
         }
@@ -100,6 +117,8 @@ class RenderedLearning:
                 stamp_ns=self.stamps_ns[role],
                 sensor_size=(self.width, self.height),
                 K=self.K,
+                distortion_model="plumb_bob" if self.lens is None else self.lens.model,
+                D=None if self.lens is None else np.asarray(self.lens.coefficients()),
             )
             for role, img in self.images.items()
         ]
@@ -135,6 +154,7 @@ def simulate(
     *,
     render: bool = True,
     warn: Warn | None = None,
+    omit_lens: bool = False,
 ) -> Simulation:
     """Simulate the learning images of a scene.
 
@@ -145,6 +165,9 @@ def simulate(
         render: also render the images when the scene has markers.
         warn: receives the visibility warnings of the renders as they are found (default:
             a :class:`~vplan_cli.errors.VplanWarning`); they are in the result too.
+        omit_lens: a scene camera with a lens is seen through it (real, distorted pixels,
+            renders included) and the features record it (their ``camera``), unless this
+            is set: an uncalibrated camera, for the refinement to estimate the lens.
 
     Raises:
         InputError: ``noise`` negative or not finite; a render without the sensor size,
@@ -165,6 +188,7 @@ def simulate(
         scene.model_points(),
         noise,
         np.random.default_rng(seed),
+        scene.camera.lens(),
     )
     rendered = None
     if render and scene.markers is not None:
@@ -174,7 +198,11 @@ def simulate(
     size = None
     if scene.camera.width is not None and scene.camera.height is not None:
         size = ImageSize(width=scene.camera.width, height=scene.camera.height)
-    return Simulation(features=Features(images=images, image_size=size), rendered=rendered)
+    lens = scene.camera.lens()
+    camera = None if lens is None or omit_lens else CameraLens.of(lens)
+    return Simulation(
+        features=Features(images=images, image_size=size, camera=camera), rendered=rendered
+    )
 
 
 def render_learning(
@@ -236,6 +264,7 @@ def render_learning(
     models = tag_models(ids, scene.model_points(), *scene.tag_axes(), markers.size_m)
     imaging = scene.imaging
     K = np.asarray(cam.K, dtype=float)
+    lens = cam.lens()
     bTc = cam.pose.matrix()
     rng = np.random.default_rng([seed, 1])
     images: dict[str, np.ndarray] = {}
@@ -244,16 +273,18 @@ def render_learning(
     for role, bTe in poses.items():
         with within(f"image {role}"):
             views = tag_views(K, bTc, bTe, models, markers.quiet_zone_cells)
-        for problem in visibility_problems(cam.width, cam.height, views):
+        for problem in visibility_problems(cam.width, cam.height, views, lens=lens):
             found.append(f"image {role}: {problem}")
             emit(found[-1])
-        irradiance = render_tags(
-            cam.width,
-            cam.height,
-            views,
-            imaging.background_grey if imaging else 128,
-            imaging.supersample if imaging else 8,
-        )
+        with within(f"image {role}"):
+            irradiance = render_tags(
+                cam.width,
+                cam.height,
+                views,
+                imaging.background_grey if imaging else 128,
+                imaging.supersample if imaging else 8,
+                lens,
+            )
         images[role] = sensor_image(
             irradiance,
             imaging.blur_px if imaging else 0.0,
@@ -269,6 +300,7 @@ def render_learning(
         height=cam.height,
         K=K,
         warnings=tuple(found),
+        lens=lens,
     )
 
 
