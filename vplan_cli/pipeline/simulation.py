@@ -340,6 +340,7 @@ def recording_frames(
     )
     imaging = scene.imaging
     K = np.asarray(cam.K, dtype=float)
+    lens = cam.lens()  # rendered through, and recorded in the CameraInfo
     bTc = cam.pose.matrix()
     width, height = cam.width, cam.height
     rng = np.random.default_rng([seed, 2])
@@ -347,7 +348,9 @@ def recording_frames(
     def irradiance_at(bTe: np.ndarray) -> np.ndarray:
         views = tag_views(K, bTc, bTe, models, markers.quiet_zone_cells)
         background = imaging.background_grey if imaging else 128
-        return render_tags(width, height, views, background, imaging.supersample if imaging else 8)
+        return render_tags(
+            width, height, views, background, imaging.supersample if imaging else 8, lens
+        )
 
     def sensor(irradiance: np.ndarray) -> np.ndarray:
         blur = imaging.blur_px if imaging else 0.0
@@ -355,7 +358,12 @@ def recording_frames(
 
     for t, _, image in frames_of(timeline, poses, irradiance_at, sensor):
         yield Frame(
-            image=image, stamp_ns=SIM_EPOCH_NS + round(t * 1e9), sensor_size=(width, height), K=K
+            image=image,
+            stamp_ns=SIM_EPOCH_NS + round(t * 1e9),
+            sensor_size=(width, height),
+            K=K,
+            distortion_model="plumb_bob" if lens is None else lens.model,
+            D=None if lens is None else np.asarray(lens.coefficients()),
         )
 
 
