@@ -35,7 +35,8 @@ def vplan(*args: object) -> str:
     cmd = [sys.executable, "-m", "vplan_cli", *map(str, args)]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
-        raise SystemExit(f"vplan {' '.join(map(str, args))}: {done.stderr.strip()}")
+        msg = f"vplan {' '.join(map(str, args))}: {done.stderr.strip()}"
+        raise SystemExit(msg)
     return done.stdout
 
 

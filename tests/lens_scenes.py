@@ -41,7 +41,8 @@ class LensScene:
     def rigid_path(self, sigmas: np.ndarray, lens: Lens | None = None) -> np.ndarray:
         """(S, N, 2) real pixels of the rigid motion that moves the centroid straight and
         turns on the geodesic (the plan's target, ``--center centroid``), through ``lens``
-        (default the scene's)."""
+        (default the scene's).
+        """
         lens = self.lens if lens is None else lens
         motion = invert(self.cT0) @ self.cT1
         R, t = motion[:3, :3], motion[:3, 3]

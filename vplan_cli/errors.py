@@ -126,7 +126,8 @@ class UsageError(VplanError):
 @contextmanager
 def about(source: str | Path) -> Iterator[None]:
     """Attach ``source`` to any :class:`VplanError` raised inside that names no source (nor a
-    setting)."""
+    setting).
+    """
     try:
         yield
     except VplanError as err:
@@ -138,7 +139,8 @@ def about(source: str | Path) -> Iterator[None]:
 @contextmanager
 def within(label: str) -> Iterator[None]:
     """Prefix ``label: `` to the message of any :class:`VplanError` raised inside that names no
-    source (an outer :func:`about` then names the file: ``file: label: message``)."""
+    source (an outer :func:`about` then names the file: ``file: label: message``).
+    """
     try:
         yield
     except VplanError as err:

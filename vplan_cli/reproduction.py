@@ -66,7 +66,8 @@ def load_run(
     runs: Path, key: str, label: str, scene: Scene, trajectory: str | None = None
 ) -> Run | None:
     """The run ``key`` of the directory ``runs`` (its trajectory ``trajectory_<trajectory or
-    key>.csv``), or None when it was not run."""
+    key>.csv``), or None when it was not run.
+    """
     from vplan_cli.io.runlog_reader import read_run_log
     from vplan_cli.io.trajectory import read_trajectory
 
@@ -325,7 +326,8 @@ def jacobian_check(scene: Scene, q: np.ndarray, h: float = 1e-6) -> JacobianChec
     from vplan_cli.core.simulation import features_in_camera
 
     if scene.robot is None:
-        raise InputError("has no robot: the Jacobian check needs one")
+        msg = "has no robot: the Jacobian check needs one"
+        raise InputError(msg)
     robot = manipulator(scene.robot.model, scene.robot.remove_pedestal)
     K = np.asarray(scene.camera.K, dtype=float)
     bTc = scene.camera.pose.matrix()
@@ -401,7 +403,8 @@ def values(
     t01 = load_run(runs_dir, THRESHOLD, t01_label, scene, last)
     every = [*main, *(r for r in (pinv, t01, kappa0) if r is not None)]
     if not every:
-        raise InputError("holds no run (run_N.mcap, summary_N.json, trajectory_N.csv)", runs_dir)
+        msg = "holds no run (run_N.mcap, summary_N.json, trajectory_N.csv)"
+        raise InputError(msg, runs_dir)
     ctrl = every[0].summary.controller
     v: dict[str, str] = {
         "scene": str(scene_path),
@@ -511,7 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             template = args.template.read_text(encoding="utf-8")
         except OSError as err:
-            raise InputError(f"cannot read: {err.strerror}", args.template) from None
+            msg = f"cannot read: {err.strerror}"
+            raise InputError(msg, args.template) from None
         fields = values(args.runs, args.scene, points, args.figures, args.out)
         try:
             text = render(template, fields)

@@ -126,7 +126,8 @@ for draw in range(20000):  # noqa: B007 (the draw is reported)
         continue
     break
 else:
-    raise SystemExit("no draw satisfied the conditions")
+    msg = "no draw satisfied the conditions"
+    raise SystemExit(msg)
 
 scene = dict(base)
 scene["name"] = "workcell_edge"

@@ -1,5 +1,6 @@
 """The core and the pipeline name no command-line flag: their remedies and settings are
-structured, and the CLI words them as flags (``cli/flags.py``)."""
+structured, and the CLI words them as flags (``cli/flags.py``).
+"""
 
 from __future__ import annotations
 

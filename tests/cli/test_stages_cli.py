@@ -273,7 +273,8 @@ def test_an_unexpected_failure_is_still_one_line(
     import vplan_cli.core.reconstruction as rec
 
     def broken(*args: object, **kwargs: object) -> None:
-        raise ZeroDivisionError("simulated bug")
+        msg = "simulated bug"
+        raise ZeroDivisionError(msg)
 
     monkeypatch.setattr(rec, "reconstruct", broken)
     monkeypatch.delenv("VPLAN_DEBUG", raising=False)

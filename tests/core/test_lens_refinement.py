@@ -75,7 +75,8 @@ def test_a_scene_without_rotation_images_is_refused() -> None:
 
 def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() -> None:
     """This scene's distorted points make the linear step refuse (depths of mixed sign);
-    the refinement then starts from points undistorted by a guessed lens."""
+    the refinement then starts from points undistorted by a guessed lens.
+    """
     from vplan_cli.io.features import Features, ImageFeatures, Images
     from vplan_cli.pipeline import plan
     from vplan_cli.pipeline import reconstruct as reconstruct_stage
@@ -99,7 +100,8 @@ def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() 
 
 def test_six_features_and_one_rotation_give_the_right_plan_or_a_refusal() -> None:
     """Few features, strong distortion, one rotation: a local minimum (k2 = -3.7 ± 3.3 on
-    this scene) must be refused, never planned."""
+    this scene) must be refused, never planned.
+    """
     from vplan_cli.io.features import Features, ImageFeatures, Images
     from vplan_cli.pipeline import plan
     from vplan_cli.pipeline import reconstruct as reconstruct_stage

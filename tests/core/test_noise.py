@@ -1,5 +1,6 @@
 """Issue 7: the refinement without a lucky start, its uncertainty, plans in front of the
-camera, and the servo from noisy learned images (ground truth from tests/scenes.py)."""
+camera, and the servo from noisy learned images (ground truth from tests/scenes.py).
+"""
 
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ def test_the_refinement_starts_where_the_linear_method_refuses() -> None:
     """Measured case: the linear steps refuse (a homography explains initial -> translated
     as well as eq. 18: "coplanar", from noise); the refinement starts from the affine
     factorisation, re-checks coplanarity on every image, fits at the noise level, and
-    plans waypoints near a rigid motion of the true model."""
+    plans waypoints near a rigid motion of the true model.
+    """
     scene = paper_20_20(9)
     images = noisy(scene, 0.5, 9)
     with pytest.raises(ConditioningError):
@@ -72,7 +74,8 @@ def test_genuinely_degenerate_images_are_still_refused_by_the_refinement() -> No
 
 def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
     """Steps 0 and N+1 are the observed images: their first-order std is the estimated
-    pixel noise itself; in between it is propagated through the fitted parameters."""
+    pixel noise itself; in between it is propagated through the fitted parameters.
+    """
     from tests.scenes import realistic_scene
 
     scene = realistic_scene()

@@ -26,7 +26,8 @@ def test_the_tracker_finds_every_hold_of_a_timeline(
     fps: float, hold: float, move: float, roles: int, seed: int
 ) -> None:
     """Tag centres that follow a timeline (noise 0.03 px, as edge-refined centres at 3 grey
-    levels): one segment per hold, in order."""
+    levels): one segment per hold, in order.
+    """
     rng = np.random.default_rng(seed)
     timeline = Timeline(tuple(f"r{k}" for k in range(roles)), fps, hold, move)
     anchors = rng.uniform(100, 500, (roles, 4, 2))

@@ -27,7 +27,8 @@ def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:
     path.write_text("old")
     with pytest.raises(RuntimeError), atomic_output(path) as handle:
         handle.write("partial")
-        raise RuntimeError("boom")
+        msg = "boom"
+        raise RuntimeError(msg)
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
 

@@ -116,7 +116,8 @@ def test_an_exception_while_writing_leaves_nothing(tmp_path: Path) -> None:
     before = snapshot(tmp_path)
     with pytest.raises(RuntimeError), _transaction(tmp_path) as outs:
         outs.write_text(tmp_path / "a.json", "new a")
-        raise RuntimeError("the writer failed")
+        msg = "the writer failed"
+        raise RuntimeError(msg)
     assert snapshot(tmp_path) == before
     assert not (tmp_path / "new").exists()  # the directories it made are gone too
 

@@ -221,13 +221,15 @@ def test_figure_set_is_all_or_nothing(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="boom"), fg.FigureSet(out, "png", dpi=30) as figs:
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
         figs.add("b", fg.reference_error_figure(np.array([1.0]), "run"))
-        raise RuntimeError("boom")
+        msg = "boom"
+        raise RuntimeError(msg)
     assert not out.exists()  # the directory the set created goes too
     out.mkdir()
     (out / "old.png").write_bytes(b"x")
     with pytest.raises(RuntimeError, match="boom"), fg.FigureSet(out, "png", dpi=30) as figs:
         figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
-        raise RuntimeError("boom")
+        msg = "boom"
+        raise RuntimeError(msg)
     assert [p.name for p in out.iterdir()] == ["old.png"]
 
 

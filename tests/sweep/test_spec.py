@@ -153,7 +153,8 @@ def test_learning_axes_rescale_the_scene_motions() -> None:
 
 def test_a_case_that_crashes_is_a_failed_row(monkeypatch: pytest.MonkeyPatch) -> None:
     def broken(*args: object, **kwargs: object) -> None:
-        raise RuntimeError("boom")
+        msg = "boom"
+        raise RuntimeError(msg)
 
     monkeypatch.setattr("vplan_cli.core.planning.plan_image_trajectory", broken)
     out = run_case(read_model(PAPER_SCENE, Scene), _spec().cases()[0])

@@ -180,23 +180,24 @@ def _parse_frames(frames: list[str]) -> dict[str, object]:
         role, sep, text = item.partition("=")
         role = role.strip()
         if not sep:
-            raise UsageError(
-                f"expected ROLE=SPEC (initial=3 or initial=@12.5), got {item!r}", "--frame"
-            )
+            msg = f"expected ROLE=SPEC (initial=3 or initial=@12.5), got {item!r}"
+            raise UsageError(msg, "--frame")
         if role not in ROLES:
-            raise UsageError(
-                f"unknown role {role!r} in {item!r} (roles: {', '.join(ROLES)})", "--frame"
-            )
+            msg = f"unknown role {role!r} in {item!r} (roles: {', '.join(ROLES)})"
+            raise UsageError(msg, "--frame")
         if role in specs:
-            raise UsageError(f"role {role!r} given twice", "--frame")
+            msg = f"role {role!r} given twice"
+            raise UsageError(msg, "--frame")
         try:
             specs[role] = FrameSpec.parse(text)
         except ValueError as err:
-            raise UsageError(f"{role}: {err}", "--frame") from None
+            msg = f"{role}: {err}"
+            raise UsageError(msg, "--frame") from None
     missing = [r for r in REQUIRED_ROLES if r not in specs]
     if missing:
+        msg = f"need frames for {', '.join(missing)} (initial, translated, desired required)"
         raise UsageError(
-            f"need frames for {', '.join(missing)} (initial, translated, desired required)",
+            msg,
             "--frame",
         )
     return specs
@@ -252,11 +253,13 @@ def capture(
     """Pick the learning frames out of a recorded bag: DIR/<role>.png|jpg + DIR/capture.json."""
     if still is not None:
         if frame:
-            raise UsageError("give --frame or --still, not both", "--still")
+            msg = "give --frame or --still, not both"
+            raise UsageError(msg, "--still")
         _capture_still(bag, topic, still, out, camera_info, min_still, still_tolerance)
         return
     if not frame:
-        raise UsageError("need --frame ROLE=SPEC per role, or --still ROLE,ROLE,...", "--frame")
+        msg = "need --frame ROLE=SPEC per role, or --still ROLE,ROLE,..."
+        raise UsageError(msg, "--frame")
     from vplan_cli.io.capture import CAPTURE_NAME, write_capture
     from vplan_cli.io.files import Outputs
     from vplan_cli.io.imagebag import FrameSpec

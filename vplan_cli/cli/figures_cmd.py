@@ -116,7 +116,8 @@ def figures(
     from vplan_cli.plots import drawing
 
     if out.exists() and not out.is_dir():
-        raise InputError("exists and is not a directory", out)
+        msg = "exists and is not a directory"
+        raise InputError(msg, out)
     trajs = {path: read_trajectory(path) for path in dict.fromkeys(traj_paths)}
     scn = read_model(scene, Scene) if scene is not None else None
     paired = traj_paths * len(run_paths) if len(traj_paths) == 1 else traj_paths
@@ -151,9 +152,8 @@ def figures(
     names = drawing.figure_names([n for n, _ in planned], loaded, scn, paper)
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise UsageError(
-            f"two inputs would write the same figure {duplicates[0]}; rename one", "RUNBAG"
-        )
+        msg_0 = f"two inputs would write the same figure {duplicates[0]}; rename one"
+        raise UsageError(msg_0, "RUNBAG")
 
     from rich.console import Console
     from rich.progress import Progress
@@ -196,13 +196,14 @@ def figures(
 
 def _check_usage(runs: list[Path], trajs: list[Path], labels: list[str], dpi: int) -> None:
     if not runs and not trajs:
-        raise UsageError("give at least one run log or --trajectory", "RUNBAG")
+        msg = "give at least one run log or --trajectory"
+        raise UsageError(msg, "RUNBAG")
     if not DPI_RANGE[0] <= dpi <= DPI_RANGE[1]:
-        raise UsageError(f"must be in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], got {dpi}", "--dpi")
+        msg = f"must be in [{DPI_RANGE[0]}, {DPI_RANGE[1]}], got {dpi}"
+        raise UsageError(msg, "--dpi")
     if labels and len(labels) != len(runs):
-        raise UsageError(
-            f"given {len(labels)} times for {len(runs)} run(s); give it once per run", "--label"
-        )
+        msg = f"given {len(labels)} times for {len(runs)} run(s); give it once per run"
+        raise UsageError(msg, "--label")
     if runs and len(trajs) not in (0, 1, len(runs)):
         msg = f"given {len(trajs)} times for {len(runs)} runs; give it once, or once per run"
         raise UsageError(msg, "--trajectory")

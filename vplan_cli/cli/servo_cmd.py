@@ -66,7 +66,8 @@ def _check_bounds(values: dict[str, tuple[float | int | None, float, float]]) ->
         if value is None:
             continue
         if not (math.isfinite(value) and low < value <= high):
-            raise UsageError(f"must be in ({low:g}, {high:g}], got {value}", option)
+            msg = f"must be in ({low:g}, {high:g}], got {value}"
+            raise UsageError(msg, option)
 
 
 def servo(
@@ -182,7 +183,8 @@ def servo(
         msg = f"must not exceed --threshold ({threshold:g} px), got {final_threshold:g}"
         raise UsageError(msg, "--final-threshold")
     if damping is not None and inverse is not InverseChoice.dls:
-        raise UsageError("applies to --inverse dls only", "--damping")
+        msg_0 = "applies to --inverse dls only"
+        raise UsageError(msg_0, "--damping")
     _check_bounds(
         {
             "--gain": (gain, 0, GAIN_BOUND),
@@ -220,7 +222,8 @@ def servo(
         depth_error,
     )
     if not (math.isfinite(start_tolerance) and start_tolerance > 0):
-        raise UsageError(f"must be a finite number > 0, got {start_tolerance}", "--start-tolerance")
+        msg_0 = f"must be a finite number > 0, got {start_tolerance}"
+        raise UsageError(msg_0, "--start-tolerance")
     from vplan_cli.core.memory import check_memory
     from vplan_cli.io.files import Outputs, is_ros2_bag_dir, read_model, write_model
     from vplan_cli.io.runlog import bag_kind, check_log_target
@@ -290,14 +293,18 @@ def _check_estimate_options(
     }
     for option, value in values.items():
         if not math.isfinite(value):
-            raise UsageError(f"must be a finite number, got {value}", option)
+            msg = f"must be a finite number, got {value}"
+            raise UsageError(msg, option)
         bound = ESTIMATE_BOUNDS.get(option)
         if bound is not None and abs(value) > bound:
-            raise UsageError(f"must be within +-{bound:g}, got {value}", option)
+            msg = f"must be within +-{bound:g}, got {value}"
+            raise UsageError(msg, option)
         if jacobian is JacobianChoice.true and value != 0.0:
-            raise UsageError("needs --jacobian estimated", option)
+            msg = "needs --jacobian estimated"
+            raise UsageError(msg, option)
     if jacobian is JacobianChoice.true and depth is not None:
-        raise UsageError("needs --jacobian estimated", "--depth")
+        msg = "needs --jacobian estimated"
+        raise UsageError(msg, "--depth")
     errors = EstimateErrors(
         intrinsics_error=intrinsics_error,
         camera_rotation_error_deg=rotation_deg,

@@ -101,12 +101,15 @@ def simulate(
     from vplan_cli.pipeline import simulate as run
 
     if not (0 <= noise <= NOISE_BOUND_PX):
-        raise UsageError(f"must be in [0, {NOISE_BOUND_PX:g}] px, got {noise}", "--noise")
+        msg = f"must be in [0, {NOISE_BOUND_PX:g}] px, got {noise}"
+        raise UsageError(msg, "--noise")
     if not 0 <= seed < 2**63:
-        raise UsageError(f"must be in [0, 2^63), got {seed}", "--seed")
+        msg = f"must be in [0, 2^63), got {seed}"
+        raise UsageError(msg, "--seed")
     scn = read_model(scene, Scene)
     if bag is None and bag_storage is not None:
-        raise UsageError("needs --bag", "--bag-storage")
+        msg = "needs --bag"
+        raise UsageError(msg, "--bag-storage")
     if bag is not None and scn.markers is None:
         msg = f"scene {scn.name!r} has no markers: no images to record (only features.json)"
         raise InputError(msg, "--bag")
@@ -116,7 +119,8 @@ def simulate(
         else storage_for(bag, None if bag_storage is None else bag_storage.value)
     )
     if fps is not None and bag is None:
-        raise UsageError("needs --bag", "--fps")
+        msg_0 = "needs --bag"
+        raise UsageError(msg_0, "--fps")
     recording = None if fps is None else (scn, fps, hold, move, seed)
     with Outputs(inputs=[scene]) as outs:
         target = outs.file(out / "features.json", "--out")
@@ -279,9 +283,11 @@ def plan(
     from vplan_cli.pipeline import plan as run
 
     if not 0 <= points <= MAX_POINTS:
-        raise UsageError(f"must be in [0, {MAX_POINTS}], got {points}", "--points")
+        msg = f"must be in [0, {MAX_POINTS}], got {points}"
+        raise UsageError(msg, "--points")
     if keep_in_view is None and margin != 0.0:
-        raise UsageError("needs --keep-in-view", "--margin")
+        msg = "needs --keep-in-view"
+        raise UsageError(msg, "--margin")
     if keep_in_view is not None:
         _plan_in_view(params, points, out, keep_in_view, margin)
         return
@@ -333,7 +339,8 @@ def _plan_in_view(params: Path, points: int, out: Path, size: str, margin: float
         with about(params):
             if image_size is None and prm.image_size is None:
                 msg = "auto: the params file records no image size (features not from images)"
-                raise UsageError(f"{msg}; give it as WxH", "--keep-in-view")
+                msg_0 = f"{msg}; give it as WxH"
+                raise UsageError(msg_0, "--keep-in-view")
             kept = plan_in_view(prm, points, image_size, margin, out.name)
         traj, record = kept.trajectory, kept.record
         write_trajectory(out, traj, outs)

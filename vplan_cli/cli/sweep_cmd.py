@@ -57,9 +57,11 @@ def sweep(
     from vplan_cli.sweep.runner import run_sweep
 
     if not 10 <= dpi <= 2400:
-        raise UsageError(f"must be in 10..2400, got {dpi}", "--dpi")
+        msg = f"must be in 10..2400, got {dpi}"
+        raise UsageError(msg, "--dpi")
     if spec.resolve() == out.resolve():
-        raise UsageError("must not be the spec file", "--out")
+        msg = "must not be the spec file"
+        raise UsageError(msg, "--out")
     with _progress_bar() as progress:
         fmt: PlotFormat | None = plot_format.value if plots else None
         result = run_sweep(spec, out, scheduler, workers, progress, fmt, dpi)

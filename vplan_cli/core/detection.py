@@ -20,7 +20,8 @@ from vplan_cli.errors import DegenerateGeometryError
 
 class Refinement(StrEnum):
     """Corner refinement of :func:`detect_tags`: ``edges`` (line fits to the tag sides) or
-    OpenCV's own (``subpix`` is cornerSubPix, ``apriltag`` corrected by -0.5 px)."""
+    OpenCV's own (``subpix`` is cornerSubPix, ``apriltag`` corrected by -0.5 px).
+    """
 
     edges = "edges"
     subpix = "subpix"
@@ -134,7 +135,7 @@ class Detections:
     unrefined: dict[int, str] = field(default_factory=dict)
 
     def centres(self) -> dict[int, np.ndarray]:
-        """id -> (2,) tag centre, the intersection of the diagonals."""
+        """Id -> (2,) tag centre, the intersection of the diagonals."""
         return {i: diagonal_intersection(c) for i, c in self.corners.items()}
 
 
@@ -148,7 +149,8 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
     p = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
     scale = np.linalg.norm(h[0, :2] - h[2, :2]) * np.linalg.norm(h[1, :2] - h[3, :2])
     if abs(p[2]) <= 1e-12 * max(float(scale), 1.0):
-        raise DegenerateGeometryError("tag diagonals do not intersect (degenerate corners)")
+        msg = "tag diagonals do not intersect (degenerate corners)"
+        raise DegenerateGeometryError(msg)
     return np.asarray(p[:2] / p[2])
 
 
@@ -264,7 +266,8 @@ def square_homography(corners: np.ndarray) -> np.ndarray:
         A[2 * k + 1] = [0, 0, 0, x, y, 1, -v * x, -v * y]
         b[2 * k], b[2 * k + 1] = u, v
     if np.linalg.cond(A) > 1e12:
-        raise DegenerateGeometryError("tag corners are degenerate (three on a line)")
+        msg = "tag corners are degenerate (three on a line)"
+        raise DegenerateGeometryError(msg)
     h = np.linalg.solve(A, b)
     return np.append(h, 1.0).reshape(3, 3)
 

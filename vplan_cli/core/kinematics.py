@@ -99,7 +99,7 @@ def _fast_calls(
 
 
 def puma560_model(remove_pedestal: bool = True) -> Any:
-    """roboticstoolbox's ``models.DH.Puma560`` (a ``DHRobot``); with ``remove_pedestal`` the
+    """Roboticstoolbox's ``models.DH.Puma560`` (a ``DHRobot``); with ``remove_pedestal`` the
     base is shifted down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0``
     (docs/pitfalls.md). The one place the paper's robot is built.
     """

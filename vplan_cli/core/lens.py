@@ -338,7 +338,8 @@ def undistort_images(
         try:
             ideal = lens.undistort(uv)
         except DegenerateGeometryError as err:
-            raise DegenerateGeometryError(f"images.{role}: {err.message}") from None
+            msg = f"images.{role}: {err.message}"
+            raise DegenerateGeometryError(msg) from None
         out[role] = {i: (float(p[0]), float(p[1])) for i, p in zip(ids, ideal, strict=True)}
     return out
 

@@ -124,7 +124,8 @@ class _LensProblem(_Problem):
 
 def distortion_signal(J: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """Per column in ``columns``: the fraction of its (unit-normalised) direction that the
-    other columns of ``J`` cannot reproduce (1: independent, 0: absorbed)."""
+    other columns of ``J`` cannot reproduce (1: independent, 0: absorbed).
+    """
     norms = np.linalg.norm(J, axis=0)
     Jn = J / np.where(norms > 0, norms, 1.0)
     out = []
@@ -140,7 +141,8 @@ def with_rotations(
 ) -> ProjectiveReconstruction:
     """``rec`` with the linear estimates (eq. 22–23) of every rotation image in ``px`` that it
     lacks (``--center centroid`` needs none, the lens terms need ``K`` and so a rotation).
-    A rotation too small or too noisy to estimate is left out."""
+    A rotation too small or too noisy to estimate is left out.
+    """
     T = rec.normalisation
     T_inv = np.linalg.inv(T)
     w0 = rec.initial_depths[:, None] * (homogeneous(px["initial"]) @ T.T)
@@ -184,7 +186,8 @@ def _best_start(
     local minima near the linear start, which took the distorted points for pinhole ones):
     all terms from zero; k1 from each of :data:`K1_STARTS`; the pinhole refinement, then k1,
     then (for two terms) k1 and k2; k1 alone from zero, then both; and the ``extra`` starts
-    (rigid models of points undistorted by guessed lenses, with those lenses' k)."""
+    (rigid models of points undistorted by guessed lenses, with those lenses' k).
+    """
     terms = problem.terms
     results = [_solve(problem, problem.pack_lens(model0, k_start), budget)]
     budget = min(budget, ALTERNATIVE_BUDGET)
@@ -257,7 +260,8 @@ def _through(
     lens: Lens, images: dict[str, dict[int, tuple[float, float]]], center: Center
 ) -> tuple[ProjectiveReconstruction, GuessedStart]:
     """The linear reconstruction (with every rotation it can estimate) of the points
-    undistorted by ``lens``."""
+    undistorted by ``lens``.
+    """
     from vplan_cli.core.lens import undistort_images
     from vplan_cli.core.reconstruction import reconstruct
 
@@ -275,7 +279,8 @@ def _guessed_models(
     terms: int,
 ) -> list[tuple[RigidModel, np.ndarray]]:
     """Rigid models (in the normalised frame ``T``) and k of every guessed lens whose
-    undistorted points the linear steps accept with the same rotations."""
+    undistorted points the linear steps accept with the same rotations.
+    """
     out = []
     for lens in _guess_lenses(images):
         try:

@@ -31,7 +31,8 @@ def checked(what: str, remedy: str) -> Iterator[None]:
                 yield
             except (FloatingPointError, RuntimeWarning, np.linalg.LinAlgError) as err:
                 problem = " ".join(str(err).split()) or type(err).__name__
-                raise DegenerateGeometryError(f"{what}: {problem}; {remedy}") from None
+                msg = f"{what}: {problem}; {remedy}"
+                raise DegenerateGeometryError(msg) from None
 
 
 def require_finite(values: np.ndarray, bound: float, what: str, remedy: str) -> None:
@@ -41,7 +42,9 @@ def require_finite(values: np.ndarray, bound: float, what: str, remedy: str) -> 
         DegenerateGeometryError: naming the largest value and the bound.
     """
     if not np.all(np.isfinite(values)):
-        raise DegenerateGeometryError(f"{what} are not finite (nan or inf); {remedy}")
+        msg = f"{what} are not finite (nan or inf); {remedy}"
+        raise DegenerateGeometryError(msg)
     worst = float(np.abs(values).max()) if values.size else 0.0
     if worst > bound:
-        raise DegenerateGeometryError(f"{what} reach {worst:.3g}, beyond +-{bound:g}; {remedy}")
+        msg = f"{what} reach {worst:.3g}, beyond +-{bound:g}; {remedy}"
+        raise DegenerateGeometryError(msg)

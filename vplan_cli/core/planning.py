@@ -28,7 +28,8 @@ def sigmas_for(points: int) -> np.ndarray:
         InputError: ``points`` negative.
     """
     if points < 0:
-        raise InputError(f"must be >= 0, got {points}", setting="points")
+        msg = f"must be >= 0, got {points}"
+        raise InputError(msg, setting="points")
     return np.arange(points + 2) / (points + 1)
 
 

@@ -77,12 +77,14 @@ def tag_frame(centre: np.ndarray, normal: np.ndarray, up: np.ndarray) -> np.ndar
     """
     n = np.asarray(normal, dtype=float)
     if np.linalg.norm(n) < 1e-12:
-        raise InputError("tag normal must be non-zero")
+        msg = "tag normal must be non-zero"
+        raise InputError(msg)
     n = n / np.linalg.norm(n)
     u = np.asarray(up, dtype=float)
     u = u - (u @ n) * n
     if np.linalg.norm(u) < 1e-3 * float(np.linalg.norm(up)):
-        raise InputError("tag up direction must not be parallel to its normal")
+        msg = "tag up direction must not be parallel to its normal"
+        raise InputError(msg)
     u = u / np.linalg.norm(u)
     r = np.cross(u, n)
     return transform(np.column_stack([r, u, n]), np.asarray(centre, dtype=float))
@@ -101,7 +103,8 @@ def tag_models(
         try:
             eTt = tag_frame(c, n, u)
         except InputError as err:
-            raise InputError(f"markers.tags id {int(tag_id)}: {err.message}") from None
+            msg = f"markers.tags id {int(tag_id)}: {err.message}"
+            raise InputError(msg) from None
         models.append(TagModel(id=int(tag_id), eTt=eTt, size_m=size_m))
     return models
 
@@ -237,7 +240,8 @@ def _coverage(
 
 def real_outline(view: TagView, lens: Lens | None, per_edge: int = 32) -> np.ndarray:
     """The tag's outline in real pixels: the 4 corners, or (with a lens, whose image of a
-    straight edge bends) ``4 * per_edge`` points along the edges."""
+    straight edge bends) ``4 * per_edge`` points along the edges.
+    """
     quad = view.outline()
     if lens is None:
         return quad
@@ -256,9 +260,11 @@ def render_tags(
     lens: Lens | None = None,
 ) -> np.ndarray:
     """The noise-free irradiance image (float, grey levels) of the tags over the background,
-    through ``lens`` when given (the views' homographies then map to its ideal pixels)."""
+    through ``lens`` when given (the views' homographies then map to its ideal pixels).
+    """
     if supersample < 1:
-        raise InputError(f"supersample must be >= 1, got {supersample}")
+        msg = f"supersample must be >= 1, got {supersample}"
+        raise InputError(msg)
     image = np.full((height, width), float(background_grey))
     for view in sorted(views, key=lambda v: -v.depth):  # far to near
         outline = real_outline(view, lens)

@@ -67,7 +67,8 @@ def simulate_images(
             if lens is not None:
                 uv = distort_checked(lens, uv, "feature projections")
         except DegenerateGeometryError as err:
-            raise DegenerateGeometryError(f"{role} image: {err.message}") from None
+            msg = f"{role} image: {err.message}"
+            raise DegenerateGeometryError(msg) from None
         if noise_px > 0:
             uv = uv + rng.normal(0.0, noise_px, uv.shape)
         images[role] = uv

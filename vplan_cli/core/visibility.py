@@ -256,7 +256,8 @@ def _problem(
     residual = desired_points - dehomogenise(w1 @ T_inv.T)
     depths_end = np.concatenate([w0[:, 2], w1[:, 2]])
     if np.any(depths_end <= 0):
-        raise DegenerateGeometryError("the fitted desired image puts a feature behind the camera")
+        msg = "the fitted desired image puts a feature behind the camera"
+        raise DegenerateGeometryError(msg)
     return _Problem(
         G=G,
         b=b,
@@ -290,7 +291,8 @@ def _rotation_path(prob: _Problem, alpha: np.ndarray, via: ViaPose | None) -> np
         Gv = Gv @ projective_rotation_path(base, np.array([e]))[0]
     H = prob.G @ np.linalg.inv(Gv)
     if _angle(Gv) > MAX_ANGLE_RAD or _angle(H) > MAX_ANGLE_RAD:
-        raise DegenerateGeometryError(f"via pose {via.name}: a leg turns by 180 deg")
+        msg = f"via pose {via.name}: a leg turns by 180 deg"
+        raise DegenerateGeometryError(msg)
     first = alpha <= via.at
     Q = np.empty((len(alpha), 3, 3))
     Q[first] = projective_rotation_path(Gv, alpha[first] / via.at)
@@ -378,7 +380,7 @@ def _linprog(
     b_ub: np.ndarray,
     bounds: list[tuple[float | None, float | None]],
 ) -> np.ndarray | None:
-    """scipy's HiGHS (without presolve: these programmes are small and dense)."""
+    """Scipy's HiGHS (without presolve: these programmes are small and dense)."""
     from scipy.optimize import linprog  # lazy: only the search needs scipy.optimize
 
     res = linprog(
@@ -484,7 +486,8 @@ def plan_in_view(
             the step and how many px the best plan came outside.
     """
     if len(sigmas) < 2 or sigmas[0] != 0 or sigmas[-1] != 1:
-        raise InputError("sigmas must run from 0 to 1")
+        msg = "sigmas must run from 0 to 1"
+        raise InputError(msg)
     prob = _problem(
         G01,
         g0,

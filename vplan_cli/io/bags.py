@@ -157,7 +157,8 @@ def open_reader(path: Path) -> Iterator[AnyReader]:
 
     failures = read_failures()
     if not path.exists():
-        raise InputError("no such file or directory", path)
+        msg = "no such file or directory"
+        raise InputError(msg, path)
     try:
         reader = AnyReader([path], default_typestore=reading_typestore())
         reader.open()

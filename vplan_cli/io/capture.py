@@ -163,9 +163,8 @@ def capture_of(entries: Mapping[str, CapturedImage], source: CaptureSource) -> C
     """
     missing = [r for r in REQUIRED_ROLES if r not in entries]
     if missing:
-        raise InputError(
-            f"need frames for {', '.join(missing)} (initial, translated and desired are required)"
-        )
+        msg = f"need frames for {', '.join(missing)} (initial, translated and desired are required)"
+        raise InputError(msg)
     return Capture(images=CaptureImages(**dict(entries)), source=source)
 
 
@@ -276,14 +275,15 @@ def load_image(
     name = entry.file if file is None else file
     path = capture_path.parent / name
     if not path.is_file():
-        raise InputError(f"images.{role}: image file {name} not found", capture_path)
+        msg = f"images.{role}: image file {name} not found"
+        raise InputError(msg, capture_path)
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise InputError(f"images.{role}: cannot decode image file {name}", capture_path)
+        msg = f"images.{role}: cannot decode image file {name}"
+        raise InputError(msg, capture_path)
     if image.dtype != np.uint8:
-        raise InputError(
-            f"images.{role}: {name} is not an 8-bit image ({image.dtype})", capture_path
-        )
+        msg = f"images.{role}: {name} is not an 8-bit image ({image.dtype})"
+        raise InputError(msg, capture_path)
     h, w = image.shape[:2]
     if (w, h) != (entry.width, entry.height):
         msg = f"images.{role}: {name} is {w}x{h}, the capture says {entry.width}x{entry.height}"
@@ -297,5 +297,6 @@ def encode_png(image: np.ndarray) -> bytes:
 
     ok, buf = cv2.imencode(".png", image)
     if not ok:
-        raise StageError("cannot encode PNG")
+        msg = "cannot encode PNG"
+        raise StageError(msg)
     return bytes(buf.tobytes())

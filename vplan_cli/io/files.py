@@ -36,11 +36,14 @@ def read_model(path: Path, model: type[M]) -> M:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError("no such file", path) from None
+        msg = "no such file"
+        raise InputError(msg, path) from None
     except IsADirectoryError:
-        raise InputError("is a directory, expected a JSON file", path) from None
+        msg = "is a directory, expected a JSON file"
+        raise InputError(msg, path) from None
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"cannot read: {err}", path) from None
+        msg = f"cannot read: {err}"
+        raise InputError(msg, path) from None
     try:
         json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as err:
@@ -241,22 +244,28 @@ class Outputs:
                 msg = f"would overwrite {what} (the same file); write to another path"
                 raise UsageError(msg, dest.label())
             if src.is_dir() and _inside(path, src):
-                raise UsageError(f"is inside {what}; write elsewhere", dest.label())
+                msg_0 = f"is inside {what}; write elsewhere"
+                raise UsageError(msg_0, dest.label())
             if dest.directory_kind is not None and path.is_dir() and _inside(src, path):
-                raise UsageError(f"would replace a directory holding {what}", dest.label())
+                msg_0 = f"would replace a directory holding {what}"
+                raise UsageError(msg_0, dest.label())
         for other in earlier:
             if _same(path, other.path):
-                raise UsageError(f"is also the output {other.label()}", dest.label())
+                msg_0 = f"is also the output {other.label()}"
+                raise UsageError(msg_0, dest.label())
         parent = path.parent
         while not os.path.lexists(parent) and parent != parent.parent:
             parent = parent.parent
         if not parent.is_dir():
-            raise InputError(f"its parent {parent} is a file, not a directory", dest.label())
+            msg_0 = f"its parent {parent} is a file, not a directory"
+            raise InputError(msg_0, dest.label())
         if not os.access(parent, os.W_OK | os.X_OK):
-            raise StageError(f"cannot write into {parent}: permission denied", dest.label())
+            msg_0 = f"cannot write into {parent}: permission denied"
+            raise StageError(msg_0, dest.label())
         if dest.directory_kind is None:
             if path.is_dir():
-                raise InputError("is a directory; give a file name", dest.label())
+                msg_0 = "is a directory; give a file name"
+                raise InputError(msg_0, dest.label())
             return
         if path.is_dir() and not path.is_symlink():
             if any(path.iterdir()) and not (dest.own_kind and dest.own_kind(path)):
@@ -266,7 +275,8 @@ class Outputs:
                 )
                 raise InputError(msg, dest.label())
         elif os.path.lexists(path):
-            raise InputError(f"exists and is not a {dest.directory_kind} directory", dest.label())
+            msg_0 = f"exists and is not a {dest.directory_kind} directory"
+            raise InputError(msg_0, dest.label())
 
     # -- staging --------------------------------------------------------------------------
 
@@ -307,7 +317,8 @@ class Outputs:
                 dest.stage_dir = _temporary(dest.path, "tmp")
                 os.mkdir(dest.stage_dir)
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror or err}", dest.path) from None
+            msg = f"cannot write: {err.strerror or err}"
+            raise StageError(msg, dest.path) from None
         staged = dest.staged
         assert staged is not None
         return staged
@@ -318,7 +329,8 @@ class Outputs:
         try:
             staged.write_bytes(data)
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror or err}", path) from None
+            msg = f"cannot write: {err.strerror or err}"
+            raise StageError(msg, path) from None
 
     def write_text(self, path: Path, text: str) -> None:
         """Stage ``text`` (UTF-8) as the declared file ``path``."""
@@ -366,8 +378,11 @@ class Outputs:
                         _remove(dest.stage_dir)
         if failed is not None:
             where, problem = failed
+            msg_0 = (
+                f"cannot write: {problem.strerror or type(problem).__name__} (nothing was written)"
+            )
             raise StageError(
-                f"cannot write: {problem.strerror or type(problem).__name__} (nothing was written)",
+                msg_0,
                 where.path,
             ) from None
 
@@ -456,7 +471,8 @@ def atomic_output(path: Path, mode: str = "w", outputs: Outputs | None = None) -
             with tmp.open(mode, encoding="utf-8", newline="") as handle:
                 yield handle
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror or err}", path) from None
+            msg = f"cannot write: {err.strerror or err}"
+            raise StageError(msg, path) from None
 
 
 def write_model(path: Path, obj: BaseModel, outputs: Outputs | None = None) -> None:

@@ -177,15 +177,15 @@ def storage_for(path: Path, storage: str | None = None) -> BagStorage:
     """
     if path.suffix == ".bag":
         if storage not in (None, "ros1"):
-            raise InputError(
-                f"{storage} is a ROS2 storage; a *.bag path is a ROS1 bag", "--bag-storage"
-            )
+            msg = f"{storage} is a ROS2 storage; a *.bag path is a ROS1 bag"
+            raise InputError(msg, "--bag-storage")
         return "ros1"
     if storage in (None, "mcap"):
         return "mcap"
     if storage == "sqlite3":
         return "sqlite3"
-    raise InputError(f"expected mcap or sqlite3, got {storage!r}", "--bag-storage")
+    msg = f"expected mcap or sqlite3, got {storage!r}"
+    raise InputError(msg, "--bag-storage")
 
 
 def _image_msg(ts: Any, header: Any, image: np.ndarray, colour_encoding: str) -> Any:
@@ -209,7 +209,8 @@ def _compressed_msg(ts: Any, header: Any, image: np.ndarray, fmt: str) -> Any:
 
     ok, buf = cv2.imencode(".png" if fmt == "png" else ".jpg", image)
     if not ok:
-        raise StageError(f"cannot encode {fmt}")
+        msg = f"cannot encode {fmt}"
+        raise StageError(msg)
     kind = "bgr8" if image.ndim == 3 else "mono8"
     return ts.types[COMPRESSED](
         header=header, format=f"{kind}; {fmt} compressed {kind}", data=buf.reshape(-1)
@@ -305,9 +306,11 @@ def write_image_bag(
                         msg = _compressed_msg(ts, head, frame.image, compressed_format)
                         writer.write(comp_conn, frame.stamp_ns, serialize(msg, COMPRESSED))
     except OSError as err:
-        raise StageError(f"cannot write bag: {err.strerror or type(err).__name__}", path) from None
+        msg_0 = f"cannot write bag: {err.strerror or type(err).__name__}"
+        raise StageError(msg_0, path) from None
     except write_failures() as err:
-        raise StageError(f"cannot write bag: {one_line(err)}", path) from None
+        msg_0 = f"cannot write bag: {one_line(err)}"
+        raise StageError(msg_0, path) from None
 
 
 # ----------------------------------------------------------------------------------------
@@ -333,17 +336,17 @@ def decode_image(msg: Any, msgtype: str, where: str) -> tuple[np.ndarray, bytes 
     if msgtype == IMAGE:
         encoding = str(msg.encoding)
         if encoding not in ENCODINGS:
-            raise InputError(
-                f"{where}: image encoding {encoding!r} not supported ({', '.join(ENCODINGS)})"
-            )
+            msg_0 = f"{where}: image encoding {encoding!r} not supported ({', '.join(ENCODINGS)})"
+            raise InputError(msg_0)
         h, w, step = int(msg.height), int(msg.width), int(msg.step)
         ch = CHANNELS[encoding]
         data = np.asarray(msg.data, dtype=np.uint8)
         if h == 0 or w == 0 or step < w * ch or data.size < h * step:
-            raise InputError(
+            msg_0 = (
                 f"{where}: image data ({data.size} bytes) does not match {w}x{h} {encoding}, "
                 f"step {step}"
             )
+            raise InputError(msg_0)
         rows = data[: h * step].reshape(h, step)[:, : w * ch]
         image: np.ndarray = rows.reshape(h, w, ch) if ch == 3 else rows.reshape(h, w)
         if encoding == "rgb8":
@@ -352,11 +355,13 @@ def decode_image(msg: Any, msgtype: str, where: str) -> tuple[np.ndarray, bytes 
     fmt = str(msg.format).lower()
     kind = "png" if "png" in fmt else "jpeg" if ("jpeg" in fmt or "jpg" in fmt) else None
     if kind is None:
-        raise InputError(f"{where}: compressed format {msg.format!r} not supported (png, jpeg)")
+        msg_0 = f"{where}: compressed format {msg.format!r} not supported (png, jpeg)"
+        raise InputError(msg_0)
     raw = bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
     decoded = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if decoded is None or decoded.dtype != np.uint8:
-        raise InputError(f"{where}: {kind} data does not decode to an 8-bit image")
+        msg_0 = f"{where}: {kind} data does not decode to an 8-bit image"
+        raise InputError(msg_0)
     return np.asarray(decoded), raw, kind
 
 

@@ -104,7 +104,8 @@ def lens_of_capture(cameras: Mapping[str, _CameraInfoLike | None]) -> CameraLens
         try:
             found[role] = CameraLens.from_camera_info(cam.K, cam.distortion_model, cam.D or [])
         except ValueError as err:
-            raise InputError(f"images.{role}.camera: {err}") from None
+            msg = f"images.{role}.camera: {err}"
+            raise InputError(msg) from None
     lenses = {role: lens for role, lens in found.items() if lens is not None}
     if not lenses:
         return None

@@ -105,9 +105,11 @@ def check_log_target(path: Path) -> None:
     """
     if path.is_dir():
         if bag_kind(path) != "ros2-dir":
-            raise InputError("is a directory, expected a bag file name", path)
+            msg = "is a directory, expected a bag file name"
+            raise InputError(msg, path)
         if any(path.iterdir()) and not is_ros2_bag_dir(path):
-            raise InputError("exists and is not a ROS2 bag directory: not overwriting", path)
+            msg = "exists and is not a ROS2 bag directory: not overwriting"
+            raise InputError(msg, path)
     elif path.suffix not in ("", ".bag", ".mcap"):
         msg = (
             f"a bag log is named *.bag (ROS1), *.mcap (ROS2 file) or without a suffix "
@@ -150,9 +152,11 @@ def write_run_log(
                 (bagdir / "rosbag2.mcap").replace(tmp)
                 shutil.rmtree(bagdir)
     except OSError as err:
-        raise StageError(f"cannot write bag: {err.strerror or type(err).__name__}", path) from None
+        msg = f"cannot write bag: {err.strerror or type(err).__name__}"
+        raise StageError(msg, path) from None
     except write_failures() as err:
-        raise StageError(f"cannot write bag: {type(err).__name__}", path) from None
+        msg = f"cannot write bag: {type(err).__name__}"
+        raise StageError(msg, path) from None
 
 
 def _write(

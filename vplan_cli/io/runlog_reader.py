@@ -127,7 +127,8 @@ def read_run_log(path: Path, topics: Collection[str] = tuple(RUN_TOPICS)) -> Run
             rows[topic].append((stamp, msg))
     for topic in topics:
         if not rows[topic]:
-            raise InputError(f"no messages for topic '{topic}' in bag", path)
+            msg_0 = f"no messages for topic '{topic}' in bag"
+            raise InputError(msg_0, path)
     stamps = [s for topic_rows in rows.values() for s, _ in topic_rows]
     joint_names, joints, joint_velocities = _joint_states(path, rows[JOINT_STATES])
     features = _arrays(path, FEATURES, rows[FEATURES])
@@ -161,7 +162,8 @@ MessageSource = Callable[[list[str]], Iterator[tuple[str, int, Any]]]
 def _open_bag(path: Path) -> Iterator[tuple[dict[str, str | None], MessageSource]]:
     """Open any supported bag: its ``{topic: msgtype}`` and a message iterator."""
     if path.is_dir() and not (path / "metadata.yaml").is_file():
-        raise InputError("not a ROS2 bag directory: it has no metadata.yaml", path)
+        msg = "not a ROS2 bag directory: it has no metadata.yaml"
+        raise InputError(msg, path)
     if path.is_file() and path.suffix not in (".bag", ".mcap", ".db3"):
         msg = "not a bag: expected a ROS1 *.bag, a ROS2 bag directory or a *.mcap file"
         raise InputError(msg, path)
@@ -198,9 +200,11 @@ def _arrays(path: Path, topic: str, rows: list[tuple[int, Any]]) -> Series:
     data = [np.asarray(m.data, dtype=float) for _, m in rows]
     sizes = sorted({len(d) for d in data})
     if len(sizes) > 1:
-        raise InputError(f"topic '{topic}': messages of different sizes {sizes}", path)
+        msg = f"topic '{topic}': messages of different sizes {sizes}"
+        raise InputError(msg, path)
     if sizes and sizes[0] == 0:
-        raise InputError(f"topic '{topic}': empty messages", path)
+        msg = f"topic '{topic}': empty messages"
+        raise InputError(msg, path)
     width = sizes[0] if sizes else 0
     return _series([(s, list(d)) for (s, _), d in zip(rows, data, strict=True)], width)
 
@@ -211,9 +215,11 @@ def _joint_states(
     positions = [np.asarray(m.position, dtype=float) for _, m in rows]
     sizes = sorted({len(p) for p in positions})
     if len(sizes) > 1:
-        raise InputError(f"topic '{JOINT_STATES}': messages of different sizes {sizes}", path)
+        msg = f"topic '{JOINT_STATES}': messages of different sizes {sizes}"
+        raise InputError(msg, path)
     if sizes and sizes[0] == 0:
-        raise InputError(f"topic '{JOINT_STATES}': messages without positions", path)
+        msg = f"topic '{JOINT_STATES}': messages without positions"
+        raise InputError(msg, path)
     width = sizes[0] if sizes else 0
     names = tuple(str(n) for n in rows[0][1].name) if rows else ()
     if len(names) != width:

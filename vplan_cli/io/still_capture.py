@@ -44,7 +44,8 @@ def parse_still_roles(text: str) -> list[str]:
             msg = f"unknown role {role!r} (roles: {', '.join(ROLES)})"
             raise InputError(msg, setting="still")
     if len(set(roles)) != len(roles):
-        raise InputError(f"a role is given twice in {text!r}", setting="still")
+        msg_0 = f"a role is given twice in {text!r}"
+        raise InputError(msg_0, setting="still")
     missing = [r for r in REQUIRED_ROLES if r not in roles]
     if missing:
         msg = f"need {', '.join(missing)} (initial, translated, desired are required)"
@@ -129,10 +130,13 @@ def capture_stills(
     )
     if len(segments) != len(roles):
         found = ", ".join(s.describe() for s in segments) or "none"
-        raise InputError(
+        msg = (
             f"{len(segments)} still segments of at least {min_still_s:g} s "
             f"(markers moving less than {tolerance_px:g} px per frame) for {len(roles)} roles "
-            f"({', '.join(roles)}); found: {found}",
+            f"({', '.join(roles)}); found: {found}"
+        )
+        raise InputError(
+            msg,
             bag,
         )
     by_role = dict(zip(roles, segments, strict=True))

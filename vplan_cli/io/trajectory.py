@@ -82,7 +82,8 @@ def write_trajectory(path: Path, traj: Trajectory, outputs: Outputs | None = Non
                         row.append(repr(float(traj.std_px[s, i])))
                     writer.writerow(row)
     except OSError as err:
-        raise StageError(f"cannot write: {err.strerror}", path) from None
+        msg = f"cannot write: {err.strerror}"
+        raise StageError(msg, path) from None
 
 
 def _cell(text: str, name: str, lineno: int, path: Path) -> float:
@@ -92,23 +93,30 @@ def _cell(text: str, name: str, lineno: int, path: Path) -> float:
         try:
             number: float = int(text)
         except ValueError:
-            raise InputError(f"{where}: must be an integer, got {text!r}", path) from None
+            msg = f"{where}: must be an integer, got {text!r}"
+            raise InputError(msg, path) from None
         bound = MAX_STEPS if name == "step" else ID_BOUND
         if not 0 <= number <= bound:
-            raise InputError(f"{where}: must be in [0, {bound}], got {text}", path)
+            msg = f"{where}: must be in [0, {bound}], got {text}"
+            raise InputError(msg, path)
         return number
     try:
         number = float(text)
     except ValueError:
-        raise InputError(f"{where}: not a number: {text!r}", path) from None
+        msg = f"{where}: not a number: {text!r}"
+        raise InputError(msg, path) from None
     if not math.isfinite(number):
-        raise InputError(f"{where}: not a finite number: {text!r}", path)
+        msg = f"{where}: not a finite number: {text!r}"
+        raise InputError(msg, path)
     if name in ("u", "v") and abs(number) > PIXEL_BOUND:
-        raise InputError(f"{where}: {text} px is beyond +-{PIXEL_BOUND:g} px", path)
+        msg = f"{where}: {text} px is beyond +-{PIXEL_BOUND:g} px"
+        raise InputError(msg, path)
     if name == "depth" and not 0 < number <= 1e6:
-        raise InputError(f"{where}: must be in (0, 1e6], got {text}", path)
+        msg = f"{where}: must be in (0, 1e6], got {text}"
+        raise InputError(msg, path)
     if name == "std_px" and not 0 <= number <= PIXEL_BOUND:
-        raise InputError(f"{where}: must be in [0, {PIXEL_BOUND:g}], got {text}", path)
+        msg = f"{where}: must be in [0, {PIXEL_BOUND:g}], got {text}"
+        raise InputError(msg, path)
     return number
 
 
@@ -122,15 +130,19 @@ def read_trajectory(path: Path) -> Trajectory:
         with path.open(newline="", encoding="utf-8-sig") as handle:  # a BOM is not a column
             rows = list(csv.reader(handle))
     except FileNotFoundError:
-        raise InputError("no such file", path) from None
+        msg = "no such file"
+        raise InputError(msg, path) from None
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(f"cannot read: {err}", path) from None
+        msg = f"cannot read: {err}"
+        raise InputError(msg, path) from None
     if not rows:
-        raise InputError("empty file, expected a header row", path)
+        msg = "empty file, expected a header row"
+        raise InputError(msg, path)
     header = [h.strip() for h in rows[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
-        raise InputError(f"header: missing column(s) {', '.join(missing)}", path)
+        msg = f"header: missing column(s) {', '.join(missing)}"
+        raise InputError(msg, path)
     col = {name: header.index(name) for name in header}
     has_depth = "depth" in col
     has_std = "std_px" in col
@@ -140,7 +152,8 @@ def read_trajectory(path: Path) -> Trajectory:
         if not row:
             continue
         if len(row) < len(header):
-            raise InputError(f"line {lineno}: {len(row)} fields, header has {len(header)}", path)
+            msg = f"line {lineno}: {len(row)} fields, header has {len(header)}"
+            raise InputError(msg, path)
         values: dict[str, float] = {}
         for name in (*REQUIRED_COLUMNS, *optional):
             values[name] = _cell(row[col[name]].strip(), name, lineno, path)
@@ -156,32 +169,36 @@ def read_trajectory(path: Path) -> Trajectory:
             )
         )
     if not records:
-        raise InputError("no rows after the header", path)
+        msg = "no rows after the header"
+        raise InputError(msg, path)
     if len(records) > MAX_STEPS * 1000:
-        raise InputError(f"more than {MAX_STEPS * 1000} rows", path)
+        msg = f"more than {MAX_STEPS * 1000} rows"
+        raise InputError(msg, path)
     arr = np.array(records, dtype=float)
     steps = np.unique(arr[:, 0]).astype(int)
     if steps[0] != 0 or not np.array_equal(steps, np.arange(len(steps))):
-        raise InputError(f"step: must run 0..{len(steps) - 1} without gaps", path)
+        msg = f"step: must run 0..{len(steps) - 1} without gaps"
+        raise InputError(msg, path)
     ids = np.unique(arr[:, 2]).astype(int)
     S, N = len(steps), len(ids)
     if len(arr) != S * N:
-        raise InputError(
-            f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)", path
-        )
+        msg = f"every step must list the same {N} ids once each ({len(arr)} rows for {S} steps)"
+        raise InputError(msg, path)
     order = np.lexsort((arr[:, 2], arr[:, 0]))
     arr = arr[order].reshape(S, N, 7)
     if not np.all(arr[:, :, 2] == ids[None, :]):
-        raise InputError("id: every step must list the same ids once each", path)
+        msg = "id: every step must list the same ids once each"
+        raise InputError(msg, path)
     sig = arr[:, :, 1]
     if not np.allclose(sig, sig[:, :1]):
-        raise InputError("sigma: differs between rows of the same step", path)
+        msg = "sigma: differs between rows of the same step"
+        raise InputError(msg, path)
     if np.any(np.diff(sig[:, 0]) < 0) or sig[0, 0] < 0 or sig[-1, 0] > 1:
-        raise InputError("sigma: must rise from 0 to 1 with the step", path)
+        msg = "sigma: must rise from 0 to 1 with the step"
+        raise InputError(msg, path)
     if S < 2:
-        raise InputError(
-            "has one step only: a trajectory runs from step 0 to the desired image", path
-        )
+        msg = "has one step only: a trajectory runs from step 0 to the desired image"
+        raise InputError(msg, path)
     if abs(sig[0, 0]) > SIGMA_TOL or abs(sig[-1, 0] - 1) > SIGMA_TOL:
         msg = (
             f"sigma: must be 0 at step 0 and 1 at the last step {S - 1} (the desired image), "

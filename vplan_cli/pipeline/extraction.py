@@ -115,7 +115,8 @@ def role_centres(
         if found.duplicates:
             dup = list(found.duplicates)
             name = files[k] if k < len(files) else entry.file
-            raise InputError(f"images.{role} ({name}): tag ids {dup} detected more than once")
+            msg = f"images.{role} ({name}): tag ids {dup} detected more than once"
+            raise InputError(msg)
         if lens is None:
             centres = {i: c + offset for i, c in found.centres().items()}
         else:
@@ -127,7 +128,8 @@ def role_centres(
         for i, why in found.unrefined.items():
             reasons.setdefault(i, why)
     if not any(c for c, _ in per_frame):
-        raise InputError(f"images.{role} ({entry.file}): no AprilTag 36h11 tag found")
+        msg = f"images.{role} ({entry.file}): no AprilTag 36h11 tag found"
+        raise InputError(msg)
     if len(per_frame) == 1:
         only, bad = per_frame[0]
         return RoleCentres(only, {i: reasons[i] for i in sorted(bad)}, 1)
@@ -160,7 +162,7 @@ def tag_centres(
     images: Mapping[str, np.ndarray | Sequence[np.ndarray]],
     refinement: Refinement = Refinement.edges,
 ) -> dict[str, dict[int, np.ndarray]]:
-    """id -> (2,) full-sensor pixel centre of every tag of every image, by role.
+    """Id -> (2,) full-sensor pixel centre of every tag of every image, by role.
 
     Raises:
         InputError: an image without any tag, or with a tag id seen twice.
@@ -225,7 +227,8 @@ def extract(
         centres = {r: {i: p for i, p in c.items() if i not in dropped} for r, c in centres.items()}
     ids = np.array(sorted(every - {i for v in missing.values() for i in v}), dtype=int)
     if ids.size == 0:
-        raise InputError("no tag is found in every image")
+        msg_0 = "no tag is found in every image"
+        raise InputError(msg_0)
     kept = set(ids.tolist())
     feature_images = Images(
         **{

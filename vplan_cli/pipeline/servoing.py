@@ -162,9 +162,8 @@ def servo_setup(
     emit = warner(warn)
     traj = trajectory
     if scene.robot is None:
-        raise InputError(
-            "has no robot: vplan servo needs robot.model and robot.q_initial", scene_src
-        )
+        msg = "has no robot: vplan servo needs robot.model and robot.q_initial"
+        raise InputError(msg, scene_src)
     scene_ids = {int(i) for i in scene.feature_ids()}
     traj_ids = {int(i) for i in traj.ids}
     if scene_ids != traj_ids:

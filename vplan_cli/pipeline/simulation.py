@@ -178,7 +178,8 @@ def simulate(
     from vplan_cli.core.simulation import simulate_images
 
     if noise < 0 or not np.isfinite(noise):
-        raise InputError(f"must be a finite number >= 0, got {noise}", setting="noise")
+        msg = f"must be a finite number >= 0, got {noise}"
+        raise InputError(msg, setting="noise")
     K = np.asarray(scene.camera.K, dtype=float)
     poses = learning_poses_of(scene)
     uv = simulate_images(
@@ -238,12 +239,14 @@ def render_learning(
     )
 
     if scene.markers is None:
-        raise InputError(f"scene {scene.name!r} has no markers: no images to render")
+        msg = f"scene {scene.name!r} has no markers: no images to render"
+        raise InputError(msg)
     if poses is None:
         poses = learning_poses_of(scene)
     cam = scene.camera
     if cam.width is None or cam.height is None:
-        raise InputError("camera.width and camera.height are needed to render the markers")
+        msg = "camera.width and camera.height are needed to render the markers"
+        raise InputError(msg)
     from vplan_cli.core.memory import check_memory
 
     check_memory(
@@ -327,10 +330,12 @@ def recording_frames(
     from vplan_cli.io.imagebag import Frame
 
     if scene.markers is None:
-        raise InputError(f"scene {scene.name!r} has no markers: no images to record")
+        msg = f"scene {scene.name!r} has no markers: no images to record"
+        raise InputError(msg)
     cam = scene.camera
     if cam.width is None or cam.height is None:
-        raise InputError("camera.width and camera.height are needed to render the markers")
+        msg = "camera.width and camera.height are needed to render the markers"
+        raise InputError(msg)
     if poses is None:
         poses = learning_poses_of(scene)
     timeline = Timeline(tuple(poses), fps, hold_s, move_s)

@@ -203,7 +203,8 @@ def check_run(run: FigureRun, scene: Scene | None) -> None:
         msg = f"the trajectory has {run.trajectory.uv.shape[1]} features, the run has {N}"
         raise InputError(msg)
     if scene is not None and len(scene.features) != N:
-        raise InputError(f"the scene has {len(scene.features)} features, the run has {N}")
+        msg_0 = f"the scene has {len(scene.features)} features, the run has {N}"
+        raise InputError(msg_0)
 
 
 @dataclass(frozen=True)
@@ -340,7 +341,8 @@ def draw_figures(
     names = figure_names([name for name, _ in trajectories], runs, scene, paper)
     duplicates = sorted({n for n in names if names.count(n) > 1})
     if duplicates:
-        raise UsageError(f"two inputs would write the same figure {duplicates[0]}; rename one")
+        msg = f"two inputs would write the same figure {duplicates[0]}; rename one"
+        raise UsageError(msg)
     measured = [_measure(run, scene) for run in runs]
     limits = [joint_limits(run.log, scene) for run in runs]
     tick = advance or (lambda: None)

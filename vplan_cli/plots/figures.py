@@ -599,6 +599,7 @@ class FigureSet:
         try:
             fig.savefig(tmp, format=self.fmt, dpi=self.dpi)
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror}", path) from None
+            msg_0 = f"cannot write: {err.strerror}"
+            raise StageError(msg_0, path) from None
         self.paths.append(path)
         return path

@@ -111,12 +111,14 @@ def save(fig: Figure, path: Path, dpi: int = 150) -> None:
     """Write the figure atomically; the format follows the suffix (png, pdf, svg)."""
     fmt = path.suffix.lstrip(".").lower() or "png"
     if fmt not in FORMATS:
-        raise StageError(f"unknown figure format {fmt!r} (use {', '.join(FORMATS)})", path)
+        msg = f"unknown figure format {fmt!r} (use {', '.join(FORMATS)})"
+        raise StageError(msg, path)
     try:
         with atomic_path(path) as tmp:
             fig.savefig(tmp, format=fmt, dpi=dpi)
     except OSError as err:
-        raise StageError(f"cannot write: {err.strerror}", path) from None
+        msg = f"cannot write: {err.strerror}"
+        raise StageError(msg, path) from None
 
 
 def main(argv: list[str] | None = None) -> int:

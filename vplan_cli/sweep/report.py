@@ -162,7 +162,8 @@ def write_plots(
     summary: SweepSummary, spec: SweepSpec, directory: Path, fmt: PlotFormat = "png", dpi: int = 150
 ) -> list[Path]:
     """``DIR/error_vs_noise.<fmt>`` (median and p90 plan error per method against the noise)
-    and ``DIR/success_rates.<fmt>`` (ok, and converged with servo, per method), per scene."""
+    and ``DIR/success_rates.<fmt>`` (ok, and converged with servo, per method), per scene.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,7 +214,8 @@ def write_plots(
             with atomic_path(target) as tmp:
                 fig.savefig(tmp, format=fmt, dpi=dpi)
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror}", target) from None
+            msg = f"cannot write: {err.strerror}"
+            raise StageError(msg, target) from None
         finally:
             plt.close(fig)
         written.append(target)

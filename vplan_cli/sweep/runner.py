@@ -153,7 +153,8 @@ def run_sweep(
         msg = "are the local cluster's; a scheduler's cluster has its own workers"
         raise UsageError(msg, setting="workers")
     if workers is not None and not 1 <= workers <= 1024:
-        raise UsageError(f"must be in 1..1024, got {workers}", setting="workers")
+        msg_0 = f"must be in 1..1024, got {workers}"
+        raise UsageError(msg_0, setting="workers")
     loaded = load(spec_path)
     store = ResultsStore.open(out, loaded.manifest, loaded.cases)
     pending = store.pending(loaded.cases)
@@ -249,7 +250,8 @@ def _client(scheduler: str | None, workers: int | None) -> Iterator[Client]:
             try:
                 client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
             except (OSError, ValueError, TypeError) as err:
-                raise InputError(f"cannot connect to the scheduler: {err}", scheduler) from None
+                msg = f"cannot connect to the scheduler: {err}"
+                raise InputError(msg, scheduler) from None
             try:
                 _check_workers(client, scheduler)
                 yield client

@@ -40,7 +40,8 @@ def _unique(values: list[object], what: str) -> None:
 
 class EstimatedJacobian(Model):
     """The servo's estimated Jacobian and its calibration errors (eq. 46), as ``vplan servo
-    --jacobian estimated`` takes them."""
+    --jacobian estimated`` takes them.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 

@@ -123,7 +123,8 @@ def scene_digest(path: str) -> SceneDigest:
     try:
         data = Path(path).read_bytes()
     except OSError as err:
-        raise InputError(f"cannot read: {err.strerror}", path) from None
+        msg = f"cannot read: {err.strerror}"
+        raise InputError(msg, path) from None
     return SceneDigest(path=path, sha256=hashlib.sha256(data).hexdigest())
 
 
@@ -205,7 +206,8 @@ class ResultsStore:
         store = cls(directory, manifest)
         target = directory / MANIFEST
         if directory.exists() and not directory.is_dir():
-            raise InputError("exists and is not a directory", directory)
+            msg = "exists and is not a directory"
+            raise InputError(msg, directory)
         if target.exists():
             _check_same(read_model(target, SweepManifest), manifest, target)
             store._started = True
@@ -230,7 +232,8 @@ class ResultsStore:
         try:
             data = self.path.read_bytes()
         except OSError as err:
-            raise InputError(f"cannot read: {err.strerror}", self.path) from None
+            msg = f"cannot read: {err.strerror}"
+            raise InputError(msg, self.path) from None
         complete = data[: data.rfind(b"\n") + 1]
         text = complete.decode("utf-8", errors="replace")
         lines = text.splitlines(keepends=True)
@@ -242,7 +245,8 @@ class ResultsStore:
             try:
                 row = parse_line(line)
             except ValueError as err:
-                raise InputError(f"line {number}: {err}", self.path) from None
+                msg_0 = f"line {number}: {err}"
+                raise InputError(msg_0, self.path) from None
             if row.case >= len(cases) or not _matches(row, cases[row.case], self.manifest.spec):
                 msg = f"line {number}: case {row.case} is not the spec's case {row.case}"
                 raise InputError(msg, self.path)
@@ -270,7 +274,8 @@ class ResultsStore:
             self._handle.flush()
             os.fsync(self._handle.fileno())
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror}", self.path) from None
+            msg = f"cannot write: {err.strerror}"
+            raise StageError(msg, self.path) from None
 
     def close(self) -> None:
         """Close the table (what was appended is already on disk)."""
@@ -292,7 +297,8 @@ class ResultsStore:
                 handle.write(format_line(dict(zip(COLUMNS, COLUMNS, strict=True))))
                 handle.write("".join(self.lines[k] for k in keys))
         except OSError as err:
-            raise StageError(f"cannot write: {err.strerror}", self.path) from None
+            msg = f"cannot write: {err.strerror}"
+            raise StageError(msg, self.path) from None
 
 
 def _matches(row: SweepRow, case: Case, spec: SweepSpec) -> bool:
