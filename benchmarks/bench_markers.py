@@ -125,7 +125,9 @@ def main() -> None:
         return
 
     scene = read_model(SCENE, Scene)
-    assert scene.markers is not None and scene.camera.width and scene.camera.height
+    assert scene.markers is not None
+    assert scene.camera.width
+    assert scene.camera.height
     K = np.asarray(scene.camera.K, dtype=float)
     bTc = scene.camera.pose.matrix()
     poses = pipeline.learning_poses_of(scene)

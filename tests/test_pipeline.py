@@ -66,7 +66,8 @@ def test_simulate_gives_the_exact_projections(scene: Scene) -> None:
 def test_simulate_noise_is_seeded_and_bad_noise_is_refused(scene: Scene) -> None:
     a, b = pipeline.simulate(scene, 0.5, 7), pipeline.simulate(scene, 0.5, 7)
     c, exact = pipeline.simulate(scene, 0.5, 8), pipeline.simulate(scene)
-    assert a.features == b.features and a.features != c.features
+    assert a.features == b.features
+    assert a.features != c.features
     d = np.array(
         [
             [p.u - q.u, p.v - q.v]
@@ -85,9 +86,11 @@ def test_simulate_noise_is_seeded_and_bad_noise_is_refused(scene: Scene) -> None
 def test_reconstruct_and_plan_follow_a_rigid_motion(scene: Scene, center: Any) -> None:
     features = pipeline.simulate(scene).features
     params = pipeline.reconstruct(features, center)
-    assert params.center == center and not params.refined
+    assert params.center == center
+    assert not params.refined
     traj = pipeline.plan(params, 8)
-    assert traj.uv.shape == (10, 8, 2) and traj.depths is not None
+    assert traj.uv.shape == (10, 8, 2)
+    assert traj.depths is not None
     np.testing.assert_allclose(traj.sigmas, np.arange(10) / 9)
     np.testing.assert_allclose(traj.uv[0], np.asarray(params.initial_points), atol=1e-9)
     np.testing.assert_allclose(traj.uv[-1], np.asarray(params.desired_points), atol=1e-9)
@@ -99,7 +102,9 @@ def test_reconstruct_and_plan_follow_a_rigid_motion(scene: Scene, center: Any) -
 def test_reconstruct_refined_records_its_report(scene: Scene) -> None:
     features = pipeline.simulate(scene, 0.3, 1).features
     linear, refined = pipeline.reconstruct(features), pipeline.reconstruct(features, refine=True)
-    assert refined.refined and refined.refinement is not None and linear.refinement is None
+    assert refined.refined
+    assert refined.refinement is not None
+    assert linear.refinement is None
     assert refined.refinement.final_rms_px <= refined.refinement.initial_rms_px
 
 
@@ -116,12 +121,16 @@ def test_servo_reaches_the_desired_pose(scene: Scene) -> None:
     traj = pipeline.plan(pipeline.reconstruct(pipeline.simulate(scene).features), 10)
     result = pipeline.servo(traj, scene, log="run.mcap", scene_source=PAPER)
     s = result.summary
-    assert result.run.converged and s.converged
-    assert s.final_feature_error_px < 0.01 and s.final_position_error_m < 1e-4
+    assert result.run.converged
+    assert s.converged
+    assert s.final_feature_error_px < 0.01
+    assert s.final_position_error_m < 1e-4
     assert (s.log, s.scene, s.trajectory) == ("run.mcap", str(PAPER), "trajectory")
-    assert s.controller.jacobian == "true" and s.estimate is None
+    assert s.controller.jacobian == "true"
+    assert s.estimate is None
     record = result.record()
-    assert record.q.shape == result.run.q.shape and record.references.shape == (12, 16)
+    assert record.q.shape == result.run.q.shape
+    assert record.references.shape == (12, 16)
     np.testing.assert_allclose(record.dq[:-1] * result.step, np.diff(result.run.q, axis=0))
 
 
@@ -130,9 +139,11 @@ def test_servo_with_an_estimated_jacobian(scene: Scene) -> None:
     errors = pipeline.EstimateErrors(intrinsics_error=0.05, depth=DepthSource.planned)
     result = pipeline.servo(traj, scene, ServoSettings(max_iterations=3000), errors)
     assert result.summary.controller.jacobian == "estimated"
-    assert result.summary.estimate is not None and result.summary.estimate.depth == "planned"
+    assert result.summary.estimate is not None
+    assert result.summary.estimate.depth == "planned"
     scale = result.summary.estimate.depth_scale_m
-    assert scale is not None and scale > 0
+    assert scale is not None
+    assert scale > 0
     assert result.run.converged
 
 
@@ -169,7 +180,8 @@ def test_servo_warnings_go_to_the_callback_or_python_warnings(scene: Scene) -> N
     traj = type(traj)(sigmas=traj.sigmas, ids=traj.ids, uv=shifted, depths=traj.depths)
     seen: list[str] = []
     setup = pipeline.servo_setup(traj, scene, warn=seen.append)
-    assert len(seen) == 1 and "the last step is" in seen[0]
+    assert len(seen) == 1
+    assert "the last step is" in seen[0]
     assert setup.desired_offset_px > 5
     with pytest.warns(VplanWarning, match="the last step is"):
         pipeline.servo_setup(traj, scene)
@@ -183,17 +195,20 @@ def test_render_then_extract_finds_the_simulated_features(
         warnings.simplefilter("error")  # the workcell's tags are all in view
         sim = pipeline.simulate(scene, seed=3)
     rendered = sim.rendered
-    assert rendered is not None and rendered.warnings == ()
+    assert rendered is not None
+    assert rendered.warnings == ()
     assert list(rendered.images) == ["initial", "translated", "rotated", "desired", "rotated2"]
     assert all(
         img.shape == (512, 640) and img.dtype == np.uint8 for img in rendered.images.values()
     )
     assert len(rendered.joints) == 5
     capture = rendered.capture("scene.json")
-    assert capture.source.kind == "simulation" and capture.source.bag is None
+    assert capture.source.kind == "simulation"
+    assert capture.source.bag is None
     assert set(rendered.png_files()) == {e.file for e in capture.roles().values()}
     found = pipeline.extract(capture, rendered.images)
-    assert found.dropped == () and found.ids.tolist() == scene.feature_ids().tolist()
+    assert found.dropped == ()
+    assert found.ids.tolist() == scene.feature_ids().tolist()
     for role, img in sim.features.roles().items():
         exact = np.array([[p.u, p.v] for p in img.points])
         got = np.array([[p.u, p.v] for p in found.features.roles()[role].points])
@@ -204,7 +219,8 @@ def test_render_then_extract_finds_the_simulated_features(
     with pytest.raises(InputError, match="no AprilTag"):
         pipeline.extract(capture, images)
     out = capsys.readouterr()
-    assert out.out == "" and out.err == ""
+    assert out.out == ""
+    assert out.err == ""
 
 
 def test_extract_drops_missing_tags_only_when_allowed() -> None:
@@ -225,8 +241,10 @@ def test_extract_drops_missing_tags_only_when_allowed() -> None:
         pipeline.extract(capture, images)
     seen: list[str] = []
     found = pipeline.extract(capture, images, allow_missing=True, warn=seen.append)
-    assert found.dropped == (int(ids[0]),) and found.ids.tolist() == ids[1:].tolist()
-    assert len(seen) == 1 and "dropped tags" in seen[0]
+    assert found.dropped == (int(ids[0]),)
+    assert found.ids.tolist() == ids[1:].tolist()
+    assert len(seen) == 1
+    assert "dropped tags" in seen[0]
 
 
 def test_every_stage_error_is_a_vplan_error(scene: Scene) -> None:

@@ -111,7 +111,8 @@ checked = Scene.model_validate(scene)
 poses = learning_poses(
     checked.initial_pose.matrix(), checked.desired_pose.matrix(), learning_motions(checked)
 )
-assert checked.robot is not None and checked.markers is not None
+assert checked.robot is not None
+assert checked.markers is not None
 joints = robot_through_poses(np.asarray(Q_INITIAL), poses, checked.robot.limits())
 models = tag_models(
     checked.feature_ids(),

@@ -66,7 +66,8 @@ def test_simulate_renders_scenes_with_markers_and_records_the_bag(small: Path) -
     sim = small / "sim"
     capture = json.loads((sim / "capture.json").read_text())
     assert set(capture["images"]) == {"initial", "translated", "rotated", "desired", "rotated2"}
-    assert capture["source"]["kind"] == "simulation" and capture["source"]["storage"] == "ros1"
+    assert capture["source"]["kind"] == "simulation"
+    assert capture["source"]["storage"] == "ros1"
     assert len(capture["images"]["rotated"]["joints"]) == 6
     for role, entry in capture["images"].items():
         image = cv2.imread(str(sim / entry["file"]), cv2.IMREAD_UNCHANGED)
@@ -80,7 +81,8 @@ def test_simulate_keeps_the_analytic_paper_scene_analytic(vplan: Any, tmp_path: 
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["features.json"]
     result = vplan("simulate", PAPER, "--out", tmp_path / "q", "--bag", tmp_path / "q.bag")
     _one_line_error(result, 1, "--bag: scene 'paper' has no markers")
-    assert not (tmp_path / "q").exists() and not (tmp_path / "q.bag").exists()
+    assert not (tmp_path / "q").exists()
+    assert not (tmp_path / "q.bag").exists()
 
 
 @pytest.mark.parametrize(
@@ -107,7 +109,8 @@ def test_simulate_refuses_scenes_it_cannot_render(
     path.write_text(json.dumps(scene))
     result = vplan("simulate", path, "--out", tmp_path / "out", "--bag", tmp_path / "b.bag")
     _one_line_error(result, 1, str(path), message)
-    assert not (tmp_path / "out").exists() and not (tmp_path / "b.bag").exists()
+    assert not (tmp_path / "out").exists()
+    assert not (tmp_path / "b.bag").exists()
 
 
 def test_capture_then_extract_gives_the_simulated_features(
@@ -316,7 +319,9 @@ def test_extract_names_the_image_and_the_ids_missing(
     )
     assert not (tmp_path / "f.json").exists()
     result = vplan("extract", capture, "--out", tmp_path / "f.json", "--allow-missing")
-    assert result.code == 0 and "warning:" in result.err and "dropped tags [5]" in result.err
+    assert result.code == 0
+    assert "warning:" in result.err
+    assert "dropped tags [5]" in result.err
     got = _features(tmp_path / "f.json")
     assert all(sorted(points) == [0, 1, 2, 3, 4, 6, 7] for points in got.values())
 
@@ -369,6 +374,7 @@ def test_tags_out_of_the_image_are_warned_about_then_named_by_extract(
     path.write_text(json.dumps(scene))
     result = vplan("simulate", path, "--out", tmp_path / "sim")
     assert result.code == 0
-    assert "warning: " in result.err and "is not wholly inside the 400x512 image" in result.err
+    assert "warning: " in result.err
+    assert "is not wholly inside the 400x512 image" in result.err
     result = vplan("extract", tmp_path / "sim" / "capture.json", "--out", tmp_path / "f.json")
     _one_line_error(result, 1, "lacks ids")

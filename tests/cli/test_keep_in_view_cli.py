@@ -71,8 +71,10 @@ def test_workcell_edge_servo_keeps_every_feature_in_view(
     traj = read_trajectory(kept)
     assert _inside(traj.uv, 20.0)
     record = read_model(tmp_path / "kept.plan.json", PlanRecord)
-    assert record.searched and record.trajectory == "kept.csv"
-    assert record.image.width == WIDTH and record.image.margin_px == 20.0
+    assert record.searched
+    assert record.trajectory == "kept.csv"
+    assert record.image.width == WIDTH
+    assert record.image.margin_px == 20.0
     assert record.chosen.worst_margin_px >= 20.0 > record.default.worst_margin_px
     assert record.default.worst_margin_px == pytest.approx(
         float(
@@ -137,7 +139,8 @@ def test_bad_input_writes_nothing(
     line = res.err.strip()
     assert len(line.splitlines()) == 1 and line.startswith("error: "), res.err
     assert source in line and match in line, line
-    assert not out.exists() and not (tmp_path / "t.plan.json").exists()
+    assert not out.exists()
+    assert not (tmp_path / "t.plan.json").exists()
     assert not list(tmp_path.glob(".t*")), "temporary left behind"
 
 
@@ -151,4 +154,5 @@ def test_auto_needs_a_recorded_image_size(tmp_path: Path, vplan) -> None:  # typ
     res = vplan(
         "plan", params, "--points", 3, "--keep-in-view", "auto", "--out", tmp_path / "t.csv"
     )
-    assert res.code == 2 and "records no image size" in res.err
+    assert res.code == 2
+    assert "records no image size" in res.err

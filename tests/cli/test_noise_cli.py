@@ -43,8 +43,10 @@ def test_plan_behind_the_camera_exits_1_and_writes_nothing(tmp_path: Path, vplan
     )
     result = vplan("plan", tmp_path / "p.json", "--points", 30, "--out", tmp_path / "t.csv")
     assert result.code == 1
-    assert "behind the camera" in result.err and "paper centre" in result.err
-    assert "step " in result.err and "feature 1" in result.err
+    assert "behind the camera" in result.err
+    assert "paper centre" in result.err
+    assert "step " in result.err
+    assert "feature 1" in result.err
     assert len(result.err.strip().splitlines()) == 1
     assert not (tmp_path / "t.csv").exists()
 
@@ -59,7 +61,8 @@ def test_noisy_workcell_refined_plan_has_std_and_the_servo_converges(tmp_path: P
     write_model(tmp_path / "features.json", features)  # as `vplan simulate`, without renders
     rec = vplan("reconstruct", tmp_path / "features.json", "--refine", "--out", tmp_path / "p.json")
     assert rec.code == 0, rec.err
-    assert "noise estimate" in rec.out and "|G01 eigenvalues|" in rec.out
+    assert "noise estimate" in rec.out
+    assert "|G01 eigenvalues|" in rec.out
     params = json.loads((tmp_path / "p.json").read_text())
     refinement = params["refinement"]
     assert 0.2 < refinement["noise_estimate_px"] < 0.8
@@ -67,7 +70,8 @@ def test_noisy_workcell_refined_plan_has_std_and_the_servo_converges(tmp_path: P
     assert vplan("plan", tmp_path / "p.json", "--points", 30, "--out", tmp_path / "t.csv").code == 0
     with (tmp_path / "t.csv").open() as handle:
         rows = list(csv.DictReader(handle))
-    assert "std_px" in rows[0] and all(float(r["std_px"]) > 0 for r in rows)
+    assert "std_px" in rows[0]
+    assert all(float(r["std_px"]) > 0 for r in rows)
     run = vplan(
         "servo",
         tmp_path / "t.csv",
@@ -80,6 +84,7 @@ def test_noisy_workcell_refined_plan_has_std_and_the_servo_converges(tmp_path: P
     )
     assert run.code == 0, run.out + run.err
     summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["converged"] and summary["first_reference"] >= 1
+    assert summary["converged"]
+    assert summary["first_reference"] >= 1
     assert summary["final_position_error_m"] < 3e-3
     assert "reference_rule" in summary["controller"]

@@ -37,7 +37,8 @@ def test_refine_records_the_report_and_plans(tmp_path: Path, noisy_features: Pat
     assert vplan("plan", params, "--points", 10, "--out", tmp_path / "t.csv").code == 0
     assert vplan("reconstruct", noisy_features, "--out", linear).code == 0
     plain = json.loads(linear.read_text())
-    assert plain["refined"] is False and plain.get("refinement") is None
+    assert plain["refined"] is False
+    assert plain.get("refinement") is None
 
 
 def test_refinement_that_does_not_converge_fails_cleanly(
@@ -50,8 +51,7 @@ def test_refinement_that_does_not_converge_fails_cleanly(
     out = tmp_path / "params.json"
     res = vplan("reconstruct", noisy_features, "--out", out, "--refine")
     assert res.code == 1
-    assert res.err.count("\n") == 1 and res.err.startswith(
-        f"error: {noisy_features}: refinement did not converge"
-    )
+    assert res.err.count("\n") == 1
+    assert res.err.startswith(f"error: {noisy_features}: refinement did not converge")
     assert "without --refine" in res.err
     assert not out.exists()

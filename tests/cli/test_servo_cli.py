@@ -60,13 +60,18 @@ def test_sixty_points_converge(tmp_path: Path, plans, vplan) -> None:  # type: i
     assert res.code == 0, res.err
     assert res.out.startswith("converged after")
     s = json.loads(summary.read_text())
-    assert s["converged"] and s["stop_reason"] == "converged"
+    assert s["converged"]
+    assert s["stop_reason"] == "converged"
     assert s["final_feature_error_px"] <= 0.1
-    assert s["final_position_error_m"] <= 1e-3 and s["final_rotation_error_rad"] <= 1e-3
-    assert s["joints_within_limits"] and s["joints_within_pi"]
+    assert s["final_position_error_m"] <= 1e-3
+    assert s["final_rotation_error_rad"] <= 1e-3
+    assert s["joints_within_limits"]
+    assert s["joints_within_pi"]
     assert s["reference_reached"] == s["reference_count"] - 1 == 61
-    assert s["start_image_offset_px"] < 1e-9 and s["desired_image_offset_px"] < 1e-6
-    assert s["wall_time_s"] > 0 and s["controller"]["inverse"] == "dls"
+    assert s["start_image_offset_px"] < 1e-9
+    assert s["desired_image_offset_px"] < 1e-6
+    assert s["wall_time_s"] > 0
+    assert s["controller"]["inverse"] == "dls"
     log = read_run_log(bag)
     assert len(log.features.values) == s["iterations"] + 1
     np.testing.assert_allclose(log.joints.values.min(axis=0), s["joint_min"])
@@ -91,7 +96,8 @@ def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan)
     )
     s = json.loads(summary.read_text())
     assert res.code == (0 if s["converged"] else 3)
-    assert not s["joints_within_limits"] and not s["joints_within_pi"]
+    assert not s["joints_within_limits"]
+    assert not s["joints_within_pi"]
     assert "OUTSIDE the scene's limits" in res.out
 
 
@@ -111,8 +117,11 @@ def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan
     )
     assert res.code == 3, res.err
     s = json.loads(summary.read_text())
-    assert not s["converged"] and s["iterations"] == 40 and s["stop_reason"] == "iteration_cap"
-    assert "iteration cap 40" in s["stop_detail"] and "stopped: iteration cap 40" in res.out
+    assert not s["converged"]
+    assert s["iterations"] == 40
+    assert s["stop_reason"] == "iteration_cap"
+    assert "iteration cap 40" in s["stop_detail"]
+    assert "stopped: iteration cap 40" in res.out
     assert len(read_run_log(bag).joints.values) == 41
 
 
@@ -140,10 +149,11 @@ def test_estimated_jacobian(tmp_path: Path, plans, vplan) -> None:  # type: igno
     assert res.code == 0, res.out
     assert s["controller"]["jacobian"] == "estimated"
     est = s["estimate"]
-    assert (
-        est["depth"] == "planned" and est["intrinsics_error"] == 0.3 and est["depth_scale_m"] > 1.0
-    )
-    assert s["final_position_error_m"] <= 1e-3 and s["joints_within_pi"]
+    assert est["depth"] == "planned"
+    assert est["intrinsics_error"] == 0.3
+    assert est["depth_scale_m"] > 1.0
+    assert s["final_position_error_m"] <= 1e-3
+    assert s["joints_within_pi"]
     assert (tmp_path / "run_dir" / "metadata.yaml").is_file()
 
 

@@ -251,9 +251,9 @@ def test_version_help_and_unknown_command(vplan) -> None:  # type: ignore[no-unt
     for command in ("simulate", "capture", "extract", "reconstruct", "plan", "servo", "figures"):
         assert command in res.out
     res = vplan("bogus")
-    assert (
-        res.code == 2 and res.err.startswith("error: ") and len(res.err.strip().splitlines()) == 1
-    )
+    assert res.code == 2
+    assert res.err.startswith("error: ")
+    assert len(res.err.strip().splitlines()) == 1
 
 
 def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]

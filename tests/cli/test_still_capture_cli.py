@@ -96,7 +96,8 @@ def test_a_segment_count_that_differs_from_the_roles_lists_the_segments(
         "--out", tmp_path / "cap",
     )  # fmt: skip
     assert result.code == 1, result
-    assert result.err.count("\n") == 1 and result.err.startswith(f"error: {bag}: 2 still segments")
+    assert result.err.count("\n") == 1
+    assert result.err.startswith(f"error: {bag}: 2 still segments")
     assert "found: 0.00-1.00 s, 1.50-2.50 s" in result.err
     assert not (tmp_path / "cap").exists()
 
@@ -116,4 +117,5 @@ def test_still_and_frame_options_are_checked(vplan: Any, recording: Path, tmp_pa
         assert result.code == 2, (extra, result)
         assert fragment in result.err, (extra, result.err)
     result = vplan("simulate", WORKCELL, "--out", tmp_path / "s", "--fps", "10")
-    assert result.code == 2 and "--fps: needs --bag" in result.err
+    assert result.code == 2
+    assert "--fps: needs --bag" in result.err

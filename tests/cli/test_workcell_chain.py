@@ -48,7 +48,8 @@ def test_workcell_runs_from_a_bag_to_a_plan(
     extra = [] if storage is None else ["--bag-storage", storage]
     sim = vplan("simulate", WORKCELL, "--out", tmp_path / "sim", "--bag", bag, *extra)
     assert sim.code == 0, sim.err
-    assert f"({storage or 'ros1'})" in sim.out and sim.err == ""
+    assert f"({storage or 'ros1'})" in sim.out
+    assert sim.err == ""
 
     # by index for Image topics, by time (2 s apart) for the compressed one
     specs = [
@@ -113,8 +114,10 @@ def test_workcell_scene_keeps_its_promises() -> None:
 
     scene = read_model(WORKCELL, Scene)
     assert (scene.camera.width, scene.camera.height) == (1280, 1024)
-    assert scene.markers is not None and scene.markers.dictionary == "apriltag_36h11"
-    assert scene.robot is not None and scene.robot.remove_pedestal
+    assert scene.markers is not None
+    assert scene.markers.dictionary == "apriltag_36h11"
+    assert scene.robot is not None
+    assert scene.robot.remove_pedestal
     assert len(scene.markers.tags) == 8
     centred = scene.model_points() - scene.model_points().mean(axis=0)
     singular = np.linalg.svd(centred, compute_uv=False)

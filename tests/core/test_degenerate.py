@@ -102,7 +102,8 @@ def test_a_centre_names_the_image_it_needs(center: str, role: str) -> None:
     ) as err:
         reconstruct(images, center)  # type: ignore[arg-type]
     # the core names no flag: the remedy is structured, the CLI words it as --center
-    assert err.value.remedy is Remedy.centroid_center and "--" not in str(err.value)
+    assert err.value.remedy is Remedy.centroid_center
+    assert "--" not in str(err.value)
     assert "center='centroid'" in str(err.value)
 
 

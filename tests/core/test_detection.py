@@ -154,7 +154,8 @@ def test_refinement_keeps_the_corners_it_cannot_measure() -> None:
     quad = np.array([[30.0, 30.0], [70.0, 30.0], [70.0, 70.0], [30.0, 70.0]])
     fit = refine_by_edges(flat, quad)
     assert np.array_equal(fit.corners, quad)
-    assert fit.failure is not None and "side" in fit.failure
+    assert fit.failure is not None
+    assert "side" in fit.failure
 
 
 def test_a_tag_seen_twice_is_a_duplicate_and_an_empty_image_has_no_tags() -> None:
@@ -162,13 +163,15 @@ def test_a_tag_seen_twice_is_a_duplicate_and_an_empty_image_has_no_tags() -> Non
     tags = [TagModel(5, frame, 0.04), TagModel(5, transform(np.eye(3), [0.08, 0, 0]) @ frame, 0.04)]
     views = tag_views(K, CAMERA, np.eye(4), tags)
     found = detect_tags(sensor_image(render_tags(640, 480, views)))
-    assert found.duplicates == (5,) and found.corners == {}
+    assert found.duplicates == (5,)
+    assert found.corners == {}
     assert detect_tags(np.full((100, 100), 128, dtype=np.uint8)).corners == {}
 
 
 def test_to_grey_takes_mono_bgr_and_bgra() -> None:
     bgr = np.zeros((4, 4, 3), dtype=np.uint8)
     bgr[..., 1] = 200
-    assert to_grey(bgr).shape == (4, 4) and to_grey(bgr)[0, 0] == pytest.approx(0.587 * 200, abs=1)
+    assert to_grey(bgr).shape == (4, 4)
+    assert to_grey(bgr)[0, 0] == pytest.approx(0.587 * 200, abs=1)
     assert to_grey(np.dstack([bgr, np.full((4, 4), 255, np.uint8)]))[0, 0] == to_grey(bgr)[0, 0]
     assert to_grey(bgr[..., 1]).shape == (4, 4)

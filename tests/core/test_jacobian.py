@@ -162,7 +162,8 @@ def test_perturbations() -> None:
     Kh = perturbed_intrinsics(K, 0.3)
     np.testing.assert_allclose(np.diag(Kh)[:2], 1.3 * np.diag(K)[:2])
     np.testing.assert_allclose(Kh[:2, 2], 0.7 * K[:2, 2])
-    assert Kh[1, 0] == 0 and list(Kh[2]) == [0, 0, 1]
+    assert Kh[1, 0] == 0
+    assert list(Kh[2]) == [0, 0, 1]
     T = perturbed_pose(bTc, np.radians(10.0), 0.2)
     assert abs(rotation_angle(T[:3, :3].T @ bTc[:3, :3]) - np.radians(10.0)) < 1e-12
     np.testing.assert_allclose(T[:3, 3] - bTc[:3, 3], 0.2 * POSE_ERROR_AXIS, atol=1e-15)

@@ -52,7 +52,8 @@ def test_the_refinement_starts_where_the_linear_method_refuses() -> None:
     with pytest.raises(ConditioningError):
         reconstruct(images, "centroid")
     rec, report = refined_reconstruction(images, "centroid")
-    assert report.start == "affine" and report.linear_refusal is not None
+    assert report.start == "affine"
+    assert report.linear_refusal is not None
     assert report.final_rms_px < 0.8  # sqrt(2) x 0.5 px less the fitted degrees of freedom
     assert report.uncertainty is not None
     assert 0.2 < report.uncertainty.noise_px < 0.8
@@ -82,7 +83,8 @@ def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
     images = noisy(scene, 0.5, 4)
     rec, report = refined_reconstruction(images, "centroid")
     u = report.uncertainty
-    assert u is not None and u.plan_covariance.shape == (15 + 5 * 12, 15 + 5 * 12)
+    assert u is not None
+    assert u.plan_covariance.shape == (15 + 5 * 12, 15 + 5 * 12)
     assert np.allclose(
         u.plan_covariance, u.plan_covariance.T, atol=1e-9 * np.abs(u.plan_covariance).max()
     )
@@ -103,8 +105,10 @@ def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
     assert std.shape == (10, 12)
     assert np.allclose(std[0], u.noise_px, rtol=1e-4)
     assert np.allclose(std[-1], u.noise_px, rtol=1e-4)
-    assert np.all(std[1:-1] > 0) and np.all(np.isfinite(std))
-    assert np.all(u.desired_std_px > 0) and np.all(u.desired_std_px < u.noise_px)
+    assert np.all(std[1:-1] > 0)
+    assert np.all(np.isfinite(std))
+    assert np.all(u.desired_std_px > 0)
+    assert np.all(u.desired_std_px < u.noise_px)
 
 
 # A random scene (tests/scenes.true_scenes) whose plan about the paper's kappa = 0 centre

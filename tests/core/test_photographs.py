@@ -74,7 +74,8 @@ def _matches() -> list[tuple[dict[str, object], TagQuad | None, float]]:
 
 def test_the_photographs_and_their_licences_are_there() -> None:
     ref = _reference()
-    assert len(ref) == 24 and sum(map(len, ref.values())) == 110
+    assert len(ref) == 24
+    assert sum(map(len, ref.values())) == 110
     for name in ref:
         assert (PHOTOS / name).is_file()
     readme = (PHOTOS / "README.md").read_text()
@@ -90,7 +91,8 @@ def test_recall_of_tags_at_least_20_px_wide() -> None:
     # The one known miss: dt_rotation_70's 72 px tag turned 70 degrees (OpenCV's quad
     # detection); the other is a 30 px tag in a NASA photograph (measured, see module doc).
     assert len(missed) <= 2, missed
-    assert len(rows) == 72 and len(rows) - len(missed) >= 70
+    assert len(rows) == 72
+    assert len(rows) - len(missed) >= 70
 
 
 def test_centres_agree_with_apriltag3() -> None:
@@ -106,7 +108,8 @@ def test_failed_refinements_are_flagged_not_silent() -> None:
     flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
     assert flagged, "the photographs hold tags whose refinement fails; they must be flagged"
     for quad in flagged:
-        assert isinstance(quad.failure, str) and quad.failure
+        assert isinstance(quad.failure, str)
+        assert quad.failure
     name = next(n for n in _reference() if any(q.failure for q in _found(n)))
     det = detect_tags(cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE))
     assert det.unrefined or det.duplicates
@@ -154,7 +157,8 @@ def test_centres_under_foreshortening(tilt_deg: int) -> None:
         image = sensor_image(render_tags(640, 480, views, 120.0), 0.7, 2.0, rng)
         truth = apply_homography(views[0].H, np.array([[5.0, 5.0]]))[0]
         found = detect_tags(image)
-        assert 5 in found.corners and not found.unrefined
+        assert 5 in found.corners
+        assert not found.unrefined
         errors.append(float(np.linalg.norm(found.centres()[5] - truth)))
         april = detect_tags(image, "apriltag")
         if 5 in april.corners:

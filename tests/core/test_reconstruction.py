@@ -159,4 +159,5 @@ def test_named_results_of_eq_18_24_in_pixel_frame(scene: TrueScene) -> None:
     b = K @ ct0 + truth["g01"] - truth["G01"] @ K @ ct0
     np.testing.assert_allclose(motion.b * scale, b, rtol=1e-6, atol=1e-9 * np.abs(K).max())
     G, _, _, s = motion  # still a tuple
-    assert G is motion.G and len(s) == 12 + len(p0)
+    assert G is motion.G
+    assert len(s) == 12 + len(p0)

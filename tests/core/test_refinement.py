@@ -78,14 +78,16 @@ def test_noise_free_paper_scene_stays_exact(center: Center) -> None:
     sigmas = sigmas_for(60)
     linear, _, uv_linear = planned(scene.image_dicts(), center, sigmas, refine=False)
     rec, report, uv = planned(scene.image_dicts(), center, sigmas, refine=True)
-    assert report is not None and report.final_rms_px < 1e-8
+    assert report is not None
+    assert report.final_rms_px < 1e-8
     assert report.status > 0
     np.testing.assert_allclose(report.intrinsics, scene.K, atol=1e-6)
     np.testing.assert_allclose(rec.initial_depths, linear.initial_depths, rtol=1e-9)
     np.testing.assert_allclose(rec.desired_depths, linear.desired_depths, rtol=1e-9)
     np.testing.assert_allclose(uv, true_plan(scene, center, sigmas), atol=1e-6)
     np.testing.assert_allclose(uv, uv_linear, atol=1e-6)
-    assert rec.center == center and set(rec.rotations) == set(linear.rotations)
+    assert rec.center == center
+    assert set(rec.rotations) == set(linear.rotations)
     for role, fit in linear.fits.items():  # the linear diagnostics are kept
         np.testing.assert_array_equal(rec.fits[role].singular_values, fit.singular_values)
 
@@ -117,7 +119,8 @@ def test_noise_free_without_rotation_images(scene: TrueScene) -> None:
     images = scene.image_dicts(required_roles("centroid"))
     sigmas = sigmas_for(10)
     _, report, uv = planned(images, "centroid", sigmas, refine=True)
-    assert report is not None and report.intrinsics is None
+    assert report is not None
+    assert report.intrinsics is None
     assert report.roles == ("initial", "translated", "desired")
     span = np.ptp(scene.images["initial"], axis=0).max()
     np.testing.assert_allclose(uv, true_plan(scene, "centroid", sigmas), atol=1e-6 * max(span, 1.0))
@@ -232,7 +235,8 @@ def test_no_convergence_is_a_stage_error() -> None:
     rec = reconstruct(images, "origin")
     with pytest.raises(StageError, match=r"did not converge in 2 evaluations") as err:
         refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec, max_evaluations=2)
-    assert err.value.remedy is Remedy.linear and "--refine" not in str(err.value)
+    assert err.value.remedy is Remedy.linear
+    assert "--refine" not in str(err.value)
 
 
 def test_ids_or_images_that_do_not_match_are_input_errors() -> None:

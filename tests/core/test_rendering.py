@@ -84,7 +84,8 @@ def test_pattern_is_the_dictionary_code_with_a_white_quiet_zone() -> None:
 
     pattern = tag_pattern(7, border_cells=2)
     assert pattern.shape == (12, 12)
-    assert np.all(pattern[:2] == 255) and np.all(pattern[:, -2:] == 255)
+    assert np.all(pattern[:2] == 255)
+    assert np.all(pattern[:, -2:] == 255)
     assert np.all(pattern[2, 2:10] == 0)  # the black border
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     assert np.array_equal(pattern[2:10, 2:10], cv2.aruco.generateImageMarker(dictionary, 7, 8))
@@ -96,7 +97,8 @@ def test_sample_offsets_are_n_rooks() -> None:
     for s in (1, 4, 8, 16):
         offsets = sample_offsets(s)
         assert offsets.shape == (s * s, 2)
-        assert len(np.unique(offsets[:, 0])) == s * s and len(np.unique(offsets[:, 1])) == s * s
+        assert len(np.unique(offsets[:, 0])) == s * s
+        assert len(np.unique(offsets[:, 1])) == s * s
         assert np.all(np.abs(offsets) < 0.5)
 
 

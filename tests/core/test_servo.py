@@ -55,11 +55,13 @@ def pose_errors(T: np.ndarray) -> tuple[float, float]:
 def test_sixty_points_converge_to_the_papers_pose_inside_the_joint_limits() -> None:
     uv, _ = planned(60)
     run = servo(PLANT, Q0, uv, DEFAULT)
-    assert run.converged and run.stop_reason == "converged"
+    assert run.converged
+    assert run.stop_reason == "converged"
     assert run.reference_reached == len(uv) - 1
     assert np.linalg.norm(run.features[-1] - uv[-1].ravel()) <= 0.1
     dp, dr = pose_errors(run.poses[-1])
-    assert dp <= 1e-3 and dr <= 1e-3
+    assert dp <= 1e-3
+    assert dr <= 1e-3
     assert np.all(np.abs(run.q) < math.pi)
     # the log is consistent with the plant
     uv_end, _ = PLANT.project(run.q[-1])
@@ -74,7 +76,8 @@ def test_references_are_taken_in_turn_below_the_threshold() -> None:
     refs = uv.reshape(len(uv), -1)
     idx = run.reference_index
     assert idx[0] == 1  # step 0 is the start image itself: passed at once
-    assert np.all(np.diff(idx) >= 0) and np.all(np.diff(idx) <= 1)
+    assert np.all(np.diff(idx) >= 0)
+    assert np.all(np.diff(idx) <= 1)
     for k in np.flatnonzero(np.diff(idx)) + 1:
         # switched at k: the image at k was within the threshold of the previous reference
         assert np.linalg.norm(run.features[k] - refs[idx[k] - 1]) < DEFAULT.threshold_px
@@ -115,7 +118,8 @@ def test_estimated_jacobian_with_planned_depths_tolerates_calibration_errors() -
     run = servo(PLANT, Q0, uv, DEFAULT, est)
     assert run.converged
     dp, dr = pose_errors(run.poses[-1])
-    assert dp <= 1e-3 and dr <= 1e-3
+    assert dp <= 1e-3
+    assert dr <= 1e-3
     assert np.all(np.abs(run.q) < math.pi)
 
 
@@ -128,13 +132,15 @@ def test_an_unreachable_reference_is_left_at_its_least_squares_minimum() -> None
     bad = uv.copy()
     bad[6, 0] += 40.0  # one point of reference 6 off the rigid motion
     run = servo(PLANT, Q0, bad, DEFAULT)
-    assert run.converged and run.reference_reached == 11
+    assert run.converged
+    assert run.reference_reached == 11
     assert run.references_at_minimum == 1
     assert 30.0 < run.largest_minimum_error_px < 45.0  # the irreducible part of the 40 px
     ref6 = run.error_norm[run.reference_index == 6]
     assert ref6.min() > 30.0  # never reached in the ordinary sense
     exact = servo(PLANT, Q0, uv, DEFAULT)
-    assert exact.references_at_minimum == 0 and exact.first_reference == 1
+    assert exact.references_at_minimum == 0
+    assert exact.first_reference == 1
     dp = np.linalg.norm(run.poses[-1][:3, 3] - exact.poses[-1][:3, 3])
     assert dp < 1e-4
 
@@ -145,7 +151,8 @@ def test_a_reference_the_plant_cannot_approach_stalls_and_says_where() -> None:
     """
     uv, _ = planned(10)
     run = servo(PLANT, Q0, uv, ServoSettings(max_joint_step=1e-12, stall_window=50))
-    assert not run.converged and run.stop_reason == "stalled"
+    assert not run.converged
+    assert run.stop_reason == "stalled"
     assert "reference 1 of 0..11" in run.stop_detail
     assert run.iterations < 1000
 
@@ -153,8 +160,10 @@ def test_a_reference_the_plant_cannot_approach_stalls_and_says_where() -> None:
 def test_iteration_cap() -> None:
     uv, _ = planned(60)
     run = servo(PLANT, Q0, uv, ServoSettings(max_iterations=25))
-    assert run.stop_reason == "iteration_cap" and not run.converged
-    assert run.iterations == 25 and len(run.q) == 26
+    assert run.stop_reason == "iteration_cap"
+    assert not run.converged
+    assert run.iterations == 25
+    assert len(run.q) == 26
     assert "iteration cap 25" in run.stop_detail
 
 
@@ -192,9 +201,11 @@ def test_features_behind_the_camera_stop_the_run() -> None:
     goal, _ = plant.project(np.array([0.0, 0.0, -0.5]))  # twice as large: half the depth
     # gain x step = 3: every step overshoots, the points are pushed through the camera
     run = servo(plant, np.zeros(3), np.stack([start, goal]), ServoSettings(gain=300.0, step=0.01))
-    assert run.stop_reason == "diverged" and not run.converged
+    assert run.stop_reason == "diverged"
+    assert not run.converged
     assert "left the front of the camera" in run.stop_detail
-    assert np.all(np.isfinite(run.features)) and np.all(plant.project(run.q[-1])[1] > 0)
+    assert np.all(np.isfinite(run.features))
+    assert np.all(plant.project(run.q[-1])[1] > 0)
 
 
 @pytest.mark.parametrize(
@@ -230,7 +241,8 @@ def test_long_runs_keep_every_iteration() -> None:
     bad = uv.copy()
     bad[3, 0] += 40.0
     run = servo(PLANT, Q0, bad, ServoSettings(stall_window=5000))
-    assert run.stop_reason == "stalled" and run.iterations > 5000
+    assert run.stop_reason == "stalled"
+    assert run.iterations > 5000
     assert (
         len(run.q)
         == len(run.poses)
@@ -257,7 +269,8 @@ def test_an_unreachable_desired_image_converges_at_its_least_squares_minimum() -
     remaining = np.linalg.norm(run.features[-1] - noisy[-1].ravel())
     assert DEFAULT.final_threshold_px < remaining < 0.1
     dp, dr = pose_errors(run.poses[-1])
-    assert dp <= 1e-3 and dr <= 1e-3
+    assert dp <= 1e-3
+    assert dr <= 1e-3
     assert run.iterations < 2000
 
 
@@ -268,5 +281,6 @@ def test_undamped_start_at_the_singular_qr_does_not_diverge() -> None:
     uv, _ = planned(30)
     run = servo(PLANT, Q0, uv, ServoSettings(damping=0.0, max_iterations=300))
     assert run.singular_steps >= 1
-    assert run.stop_reason != "diverged" and run.iterations > 10
+    assert run.stop_reason != "diverged"
+    assert run.iterations > 10
     assert run.first_reference == 1

@@ -83,24 +83,29 @@ def test_segment_estimate_averages_and_prefers_refined_frames() -> None:
     frames.append(({3: np.array([0.0, 0.0])}, set()))  # seen once: dropped
     est = segment_estimate(frames)
     assert np.linalg.norm(est.centres[0] - [5.0, 6.0]) < 0.04 * 3 / np.sqrt(41)
-    assert np.allclose(est.centres[1], [50.0, 60.0]) and est.counts[1] == 20
-    assert 2 not in est.centres and 3 not in est.centres
+    assert np.allclose(est.centres[1], [50.0, 60.0])
+    assert est.counts[1] == 20
+    assert 2 not in est.centres
+    assert 3 not in est.centres
     assert est.unrefined == ()
     assert 0.02 < est.std_px[0] < 0.06
 
 
 def test_timeline_starts_and_stops_at_rest_and_interpolates_poses() -> None:
     timeline = Timeline(("a", "b", "c"), 10.0, 1.2, 1.0)
-    assert timeline.duration_s == pytest.approx(5.6) and timeline.frame_count() == 57
-    assert timeline.at(0.5) == (0, 0.0) and timeline.hold_of(1.2) == "a"
-    assert timeline.at(1.7)[1] == pytest.approx(0.5) and timeline.hold_of(1.7) is None
-    assert timeline.at(1.21)[1] < 1e-3 and timeline.at(2.19)[1] > 1 - 1e-3
+    assert timeline.duration_s == pytest.approx(5.6)
+    assert timeline.frame_count() == 57
+    assert timeline.at(0.5) == (0, 0.0)
+    assert timeline.hold_of(1.2) == "a"
+    assert timeline.at(1.7)[1] == pytest.approx(0.5)
+    assert timeline.hold_of(1.7) is None
+    assert timeline.at(1.21)[1] < 1e-3
+    assert timeline.at(2.19)[1] > 1 - 1e-3
     assert timeline.at(5.6) == (2, 0.0)
     a = transform(np.eye(3), np.zeros(3))
     b = transform(Rotation.from_rotvec([0, 0, 0.6]).as_matrix(), np.array([0.1, 0.0, 0.2]))
-    assert np.allclose(interpolate_pose(a, b, 0.0), a) and np.allclose(
-        interpolate_pose(a, b, 1.0), b
-    )
+    assert np.allclose(interpolate_pose(a, b, 0.0), a)
+    assert np.allclose(interpolate_pose(a, b, 1.0), b)
     mid = interpolate_pose(a, b, 0.5)
     assert np.allclose(Rotation.from_matrix(mid[:3, :3]).as_rotvec(), [0, 0, 0.3])
     with pytest.raises(InputError, match="positive") as err:

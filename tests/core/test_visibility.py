@@ -267,7 +267,8 @@ def test_profiles_are_monotone_and_exact_at_the_ends() -> None:
     for timing in TIMINGS:
         alpha, beta = timing.profiles(sigmas)
         for p in (alpha, beta):
-            assert p[0] == 0.0 and p[-1] == 1.0
+            assert p[0] == 0.0
+            assert p[-1] == 1.0
             assert np.all(np.diff(p) >= 0)
 
 

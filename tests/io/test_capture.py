@@ -42,7 +42,8 @@ def test_capture_round_trips_through_its_writer(tmp_path: Path) -> None:
     )
     assert path == tmp_path / "out" / "capture.json"
     back = read_capture(path)
-    assert back == cap and list(back.roles()) == ["initial", "translated", "rotated", "desired"]
+    assert back == cap
+    assert list(back.roles()) == ["initial", "translated", "rotated", "desired"]
     for role, entry in back.roles().items():
         assert np.array_equal(load_image(path, role, entry), images[role])
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [

@@ -55,15 +55,19 @@ def test_frames_come_back_exactly_with_their_roi(tmp_path: Path, storage: str, t
     path = _bag(tmp_path, storage, frames)
     calls: list[tuple[int, int]] = []
     read = read_bag_frames(path, topic, SPECS, CAMERA_INFO_TOPIC, lambda d, t: calls.append((d, t)))
-    assert read.storage == storage and read.message_count == 4
+    assert read.storage == storage
+    assert read.message_count == 4
     assert read.message_type.endswith("CompressedImage" if "compressed" in topic else "/Image")
     got = read.frames["initial"]
-    assert got.index == 2 and np.array_equal(got.image, frames[2].image)
+    assert got.index == 2
+    assert np.array_equal(got.image, frames[2].image)
     assert got.encoding == ("png" if "compressed" in topic else "mono8")
     assert got.roi_offset == (102, 44)
-    assert got.camera is not None and np.allclose(got.camera.K, K)
+    assert got.camera is not None
+    assert np.allclose(got.camera.K, K)
     assert (got.camera.width, got.camera.height) == (640, 480)
-    assert got.stamp_ns == START + 10**9 and got.bag_time_s == pytest.approx(1.0)
+    assert got.stamp_ns == START + 10**9
+    assert got.bag_time_s == pytest.approx(1.0)
     assert read.frames["desired"].index == 2  # @0.8 s: nearest is the message at 1.0 s
     assert calls[-1] == (8, 8)  # 4 images then 4 camera infos
 
@@ -73,7 +77,8 @@ def test_time_specs_pick_the_nearest_message(tmp_path: Path) -> None:
     specs = {r: FrameSpec.parse(s) for r, s in {"a": "@0", "b": "@0.26", "c": "@0.74"}.items()}
     read = read_bag_frames(path, IMAGE_TOPIC, specs)
     assert [read.frames[r].index for r in "abc"] == [0, 1, 1]
-    assert read.frames["a"].camera is None and read.frames["a"].roi_offset == (0, 0)
+    assert read.frames["a"].camera is None
+    assert read.frames["a"].roi_offset == (0, 0)
     with pytest.raises(InputError, match="after the end of the bag"):
         read_bag_frames(path, IMAGE_TOPIC, {"initial": FrameSpec.parse("@9")})
 
@@ -83,15 +88,19 @@ def test_colour_encodings_and_jpeg_decode_to_bgr(tmp_path: Path, storage: str) -
     frames = _frames(colour=True, rgb=True)
     path = _bag(tmp_path, storage, frames, compressed_format="jpeg")
     raw = read_bag_frames(path, IMAGE_TOPIC, {"initial": FrameSpec.parse("1")}).frames["initial"]
-    assert raw.encoding == "rgb8" and np.array_equal(raw.image, frames[1].image)
+    assert raw.encoding == "rgb8"
+    assert np.array_equal(raw.image, frames[1].image)
     jpeg = read_bag_frames(path, COMPRESSED_TOPIC, {"initial": FrameSpec.parse("1")}).frames[
         "initial"
     ]
-    assert jpeg.encoding == "jpeg" and jpeg.encoded is not None and jpeg.encoded[:2] == b"\xff\xd8"
+    assert jpeg.encoding == "jpeg"
+    assert jpeg.encoded is not None
+    assert jpeg.encoded[:2] == b"\xff\xd8"
     assert jpeg.image.shape == (60, 80, 3)
     bgr = _bag(tmp_path / "bgr", storage, _frames(colour=True))
     got = read_bag_frames(bgr, IMAGE_TOPIC, {"initial": FrameSpec.parse("0")}).frames["initial"]
-    assert got.encoding == "bgr8" and np.array_equal(got.image, _frames(colour=True)[0].image)
+    assert got.encoding == "bgr8"
+    assert np.array_equal(got.image, _frames(colour=True)[0].image)
 
 
 def test_a_bare_mcap_storage_file_is_read(tmp_path: Path) -> None:
@@ -109,12 +118,14 @@ def test_missing_topic_lists_the_topics_there_are(tmp_path: Path) -> None:
     path = _bag(tmp_path, "ros1", _frames())
     with pytest.raises(InputError, match="no topic '/cam/left'") as err:
         read_bag_frames(path, "/cam/left", SPECS)
-    assert err.value.source == str(path) and err.value.message.startswith("--topic: ")
+    assert err.value.source == str(path)
+    assert err.value.message.startswith("--topic: ")
     assert "/camera/image_raw (sensor_msgs/msg/Image)" in err.value.message
     assert "/camera/camera_info (sensor_msgs/msg/CameraInfo)" in err.value.message
     with pytest.raises(InputError, match="no topic '/info'") as err:
         read_bag_frames(path, IMAGE_TOPIC, SPECS, "/info")
-    assert err.value.source == str(path) and err.value.message.startswith("--camera-info: ")
+    assert err.value.source == str(path)
+    assert err.value.message.startswith("--camera-info: ")
 
 
 def test_wrong_message_types_are_named(tmp_path: Path) -> None:
@@ -144,7 +155,8 @@ def test_corrupt_bags_are_one_line_errors(tmp_path: Path, name: str) -> None:
     path.write_bytes(b"\x00garbage" * 100)
     with pytest.raises(InputError, match="cannot read bag") as err:
         read_bag_frames(path, IMAGE_TOPIC, SPECS)
-    assert "\n" not in str(err.value) and err.value.source == str(path)
+    assert "\n" not in str(err.value)
+    assert err.value.source == str(path)
 
 
 def test_truncated_bags_are_one_line_errors(tmp_path: Path) -> None:
@@ -189,7 +201,8 @@ def test_missing_bag_and_unknown_encoding(tmp_path: Path) -> None:
 def test_bad_frame_specs_are_refused(text: str) -> None:
     with pytest.raises(ValueError, match=r"expected a 0-based|time must be|could not convert"):
         FrameSpec.parse(text)
-    assert FrameSpec.parse("12").index == 12 and FrameSpec.parse("@12.5").seconds == 12.5
+    assert FrameSpec.parse("12").index == 12
+    assert FrameSpec.parse("@12.5").seconds == 12.5
 
 
 def test_storage_is_chosen_by_name_and_option(tmp_path: Path) -> None:

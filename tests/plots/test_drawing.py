@@ -93,7 +93,8 @@ def test_measure_run_against_the_log(tmp_path: Path) -> None:
     uv = np.linspace(sample.features[0], sample.references[-1], 32).reshape(32, 2, 2)
     traj = Trajectory(sigmas=np.linspace(0, 1, 32), ids=np.array([3, 8]), uv=uv)
     rep = drawing.measure_run(drawing.FigureRun("planned", "30 points", log, traj))
-    assert rep.points == 30 and rep.iterations == 23
+    assert rep.points == 30
+    assert rep.iterations == 23
     final = np.linalg.norm(sample.features[-1] - uv[-1].ravel())
     assert rep.final_error_px == pytest.approx(final)
     assert rep.desired_source == "the trajectory's last step"

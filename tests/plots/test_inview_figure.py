@@ -28,7 +28,8 @@ def test_the_figure_draws_the_image_and_every_path(tmp_path: Path) -> None:
     assert [(r.get_width(), r.get_height()) for r in rects] == [(1279, 1023), (1239, 983)]
     assert len(ax.lines) == 3 * kept.shape[1]
     labels = ax.get_legend_handles_labels()[1]
-    assert "default: outside" in labels and "servo run" in labels
+    assert "default: outside" in labels
+    assert "servo run" in labels
     out = tmp_path / "fig.png"
     save(fig, out, dpi=60)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

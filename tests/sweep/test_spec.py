@@ -141,14 +141,14 @@ def test_learning_axes_rescale_the_scene_motions() -> None:
     m = learning_motions(case_scene(scene, case))
     assert np.linalg.norm(m.translation) == pytest.approx(0.05)
     assert np.degrees(np.linalg.norm(m.rotation)) == pytest.approx(10.0)
-    assert m.rotation2 is not None and np.degrees(np.linalg.norm(m.rotation2)) == pytest.approx(
-        10.0
-    )
+    assert m.rotation2 is not None
+    assert np.degrees(np.linalg.norm(m.rotation2)) == pytest.approx(10.0)
     tiny = _parse(
         {"scenes": [str(WORKCELL)], "noise_px": [0.5], "seeds": 1, "learning_translation_m": [1e-6]}
     ).cases()[0]
     out = run_case(scene, tiny)
-    assert out["status"] == "refused" and str(out["reason"]).startswith("reconstruct: ")
+    assert out["status"] == "refused"
+    assert str(out["reason"]).startswith("reconstruct: ")
 
 
 def test_a_case_that_crashes_is_a_failed_row(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -167,7 +167,8 @@ def test_chunks_cover_every_case_once_costly_kinds_first() -> None:
     parts = chunks(cases, workers=2)
     assert sorted(c.index for part in parts for c in part) == list(range(len(cases)))
     assert all(len({c.kind for c in part}) == 1 for part in parts)
-    assert parts[0][0].refine and max(len(p) for p in parts if p[0].refine) <= 4
+    assert parts[0][0].refine
+    assert max(len(p) for p in parts if p[0].refine) <= 4
     assert len(parts) >= 16  # enough tasks for the progress bar and the load balance
 
 
@@ -218,6 +219,7 @@ def test_a_servo_case_with_an_estimated_jacobian_converges_noise_free() -> None:
     [case] = spec.cases()
     out = run_case(read_model(WORKCELL, Scene), case)
     assert out["status"] == "ok", out
-    assert out["converged"] is True and out["joints_within_limits"] is True
+    assert out["converged"] is True
+    assert out["joints_within_limits"] is True
     assert float(out["final_position_error_m"]) < 1e-4  # type: ignore[arg-type]
     assert float(out["plan_error_max_px"]) < 1e-6  # type: ignore[arg-type]

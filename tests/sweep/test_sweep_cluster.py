@@ -84,7 +84,8 @@ def test_local_and_scheduler_paths_give_the_same_table(
     exact = [r for r in table if r["noise_px"] == "0.0"]
     assert all(r["status"] == "ok" and float(r["plan_error_max_px"]) < 1e-6 for r in exact)
     summary = json.loads((tmp_path / "local" / "summary.json").read_text())
-    assert len(summary["cells"]) == 8 and sum(c["cases"] for c in summary["cells"]) == 24
+    assert len(summary["cells"]) == 8
+    assert sum(c["cases"] for c in summary["cells"]) == 24
     assert summary["ok"] + summary["refused"] + summary["failed"] == 24
     for name in ("error_vs_noise.png", "success_rates.png"):
         assert (tmp_path / "local" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -93,13 +94,17 @@ def test_local_and_scheduler_paths_give_the_same_table(
     again = vplan(
         "sweep", spec, "--out", tmp_path / "remote", "--scheduler", scheduler, "--no-plots"
     )
-    assert again.code == 0 and "24 already done, 0 computed" in again.out
+    assert again.code == 0
+    assert "24 already done, 0 computed" in again.out
     other = _write(
         tmp_path / "other.json", {**json.loads(spec.read_text()), "noise_px": [0.0, 0.4]}
     )
     res = vplan("sweep", other, "--out", tmp_path / "remote", "--scheduler", scheduler)
-    assert res.code == 1 and res.err.startswith("error: ") and res.err.count("\n") == 1
-    assert "noise_px" in res.err and "another spec" in res.err
+    assert res.code == 1
+    assert res.err.startswith("error: ")
+    assert res.err.count("\n") == 1
+    assert "noise_px" in res.err
+    assert "another spec" in res.err
     assert _table(tmp_path / "remote" / "results.csv") == table  # left as it was
     assert (
         vplan("sweep", spec, "--out", tmp_path / "x", "--scheduler", scheduler, "--workers", 2).code
@@ -160,9 +165,11 @@ def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path: Path, sche
     assert 0 < len(complete) < 150, "the kill must land mid-sweep for this test to mean anything"
 
     outcome = run_sweep(spec, out, scheduler=scheduler, plot_format=None)
-    assert outcome.resumed == len(complete) and outcome.computed == 150 - len(complete)
+    assert outcome.resumed == len(complete)
+    assert outcome.computed == 150 - len(complete)
     after = results.read_text().splitlines(keepends=True)
-    assert len(after) == 151 and set(complete) <= set(after)  # nothing finished was lost or redone
+    assert len(after) == 151
+    assert set(complete) <= set(after)
     table = _table(results)
     assert [int(r["case"]) for r in table] == list(range(150))
     # each row is its case, as computed in process

@@ -656,7 +656,8 @@ class _Problem:
         centred = model.Y - model.Y.mean(axis=0)
         gauge = [GAUGE_WEIGHT * (float(np.mean(np.sum(centred**2, axis=1))) - 1.0)]
         if self.axis0 is not None:
-            assert model.origin is not None and self.origin0 is not None
+            assert model.origin is not None
+            assert self.origin0 is not None
             gauge.append(GAUGE_WEIGHT * float(self.axis0 @ (model.origin - self.origin0)))
         return np.concatenate([*parts, gauge])
 

@@ -464,7 +464,8 @@ def _paper_figure(
             m.report.period_end_errors, caption, m.report.period_steps, bounds=[bound]
         )
     if number == 11:
-        assert m.translation is not None and m.rotation is not None
+        assert m.translation is not None
+        assert m.rotation is not None
         p_its = rm.iterations_of(log.ee_pose.stamps, fstamps)
         return fg.pose_error_figure(p_its, m.translation, m.rotation, caption)
     desired = scene.desired_pose.matrix()[:3, 3] if scene is not None else None
