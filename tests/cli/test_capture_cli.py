@@ -32,10 +32,9 @@ def _small_scene() -> dict[str, Any]:
 
 
 def _quiet(*args: object) -> None:
-    try:
+    with pytest.raises(SystemExit) as exc:  # main() always ends in sys.exit
         main([str(a) for a in args])
-    except SystemExit as exc:
-        assert exc.code == 0, f"vplan {args} failed"
+    assert exc.value.code == 0, f"vplan {args} failed"
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +56,8 @@ def _features(path: Path) -> dict[str, dict[int, np.ndarray]]:
 
 def _one_line_error(result: Result, code: int, *fragments: str) -> None:
     assert result.code == code, result
-    assert result.err.startswith("error: ") and result.err.count("\n") == 1, result.err
+    assert result.err.startswith("error: "), result.err
+    assert result.err.count("\n") == 1, result.err
     for fragment in fragments:
         assert fragment in result.err, result.err
 
@@ -71,7 +71,8 @@ def test_simulate_renders_scenes_with_markers_and_records_the_bag(small: Path) -
     assert len(capture["images"]["rotated"]["joints"]) == 6
     for role, entry in capture["images"].items():
         image = cv2.imread(str(sim / entry["file"]), cv2.IMREAD_UNCHANGED)
-        assert image.shape == (512, 640) and image.dtype == np.uint8, role
+        assert image.shape == (512, 640), role
+        assert image.dtype == np.uint8, role
     assert (small / "cam.bag").is_file()
 
 

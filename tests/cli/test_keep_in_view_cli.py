@@ -137,8 +137,10 @@ def test_bad_input_writes_nothing(
     res = vplan("plan", edge_params, "--points", 10, "--out", out, *args)
     assert res.code == code, res.err
     line = res.err.strip()
-    assert len(line.splitlines()) == 1 and line.startswith("error: "), res.err
-    assert source in line and match in line, line
+    assert len(line.splitlines()) == 1, res.err
+    assert line.startswith("error: "), res.err
+    assert source in line, line
+    assert match in line, line
     assert not out.exists()
     assert not (tmp_path / "t.plan.json").exists()
     assert not list(tmp_path.glob(".t*")), "temporary left behind"

@@ -222,7 +222,8 @@ def test_bad_usage_exits_2(
     argv = [a.format(params=params, features=features, out=out) for a in args]
     res = vplan(*argv)
     assert res.code == 2, res.err
-    assert len(res.err.strip().splitlines()) == 1 and res.err.startswith("error: "), res.err
+    assert len(res.err.strip().splitlines()) == 1, res.err
+    assert res.err.startswith("error: "), res.err
     assert option in res.err
     assert not out.exists()
 

@@ -34,10 +34,9 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     scene = root / "tiny.json"
     scene.write_text(json.dumps(_tiny_scene()))
     args = ["simulate", scene, "--out", root / "sim", "--bag", root / "rec.bag"]
-    try:
+    with pytest.raises(SystemExit) as exc:  # main() always ends in sys.exit
         main([str(a) for a in [*args, "--fps", "4", "--hold", "0.75", "--move", "0.5"]])
-    except SystemExit as exc:
-        assert exc.code == 0
+    assert exc.value.code == 0
     return root
 
 

@@ -121,11 +121,14 @@ def test_kept_in_view_plans_are_in_view_rigid_and_exact(scene: TrueScene, pad: f
     sigmas = sigmas_for(POINTS)
     default = plan_reconstruction(rec, sigmas)
     assume(not _inside(default, rect))
+    refusal: StageError | None = None
     try:
         result = _plan(rec, rect)
     except StageError as err:
-        assert "outside" in str(err) or "behind" in str(err)
-        assert not _brute_force_with_margin(view, sigmas, margin=0.5), str(err)
+        refusal = err
+    if refusal is not None:
+        assert "outside" in str(refusal) or "behind" in str(refusal)
+        assert not _brute_force_with_margin(view, sigmas, margin=0.5), str(refusal)
         return
     assert result.searched
     _assert_in_view(result.planned, rect)

@@ -25,10 +25,15 @@ def test_written_files_get_the_umask_permissions(tmp_path: Path) -> None:
 def test_a_failed_write_leaves_nothing(tmp_path: Path) -> None:
     path = tmp_path / "out.txt"
     path.write_text("old")
-    with pytest.raises(RuntimeError), atomic_output(path) as handle:
-        handle.write("partial")
-        msg = "boom"
-        raise RuntimeError(msg)
+
+    def fail_while_writing() -> None:
+        with atomic_output(path) as handle:
+            handle.write("partial")
+            msg = "boom"
+            raise RuntimeError(msg)
+
+    with pytest.raises(RuntimeError, match="boom"):
+        fail_while_writing()
     assert path.read_text() == "old"
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
 

@@ -218,28 +218,33 @@ def test_dpi_sets_the_png_size(tmp_path: Path) -> None:
 
 def test_figure_set_is_all_or_nothing(tmp_path: Path) -> None:
     out = tmp_path / "figs"
-    with pytest.raises(RuntimeError, match="boom"), fg.FigureSet(out, "png", dpi=30) as figs:
-        figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
-        figs.add("b", fg.reference_error_figure(np.array([1.0]), "run"))
-        msg = "boom"
-        raise RuntimeError(msg)
+
+    def fail_after(*names: str) -> None:
+        with fg.FigureSet(out, "png", dpi=30) as figs:
+            for name in names:
+                figs.add(name, fg.reference_error_figure(np.array([1.0]), "run"))
+            msg = "boom"
+            raise RuntimeError(msg)
+
+    with pytest.raises(RuntimeError, match="boom"):
+        fail_after("a", "b")
     assert not out.exists()  # the directory the set created goes too
     out.mkdir()
     (out / "old.png").write_bytes(b"x")
-    with pytest.raises(RuntimeError, match="boom"), fg.FigureSet(out, "png", dpi=30) as figs:
-        figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
-        msg = "boom"
-        raise RuntimeError(msg)
+    with pytest.raises(RuntimeError, match="boom"):
+        fail_after("a")
     assert [p.name for p in out.iterdir()] == ["old.png"]
 
 
 def test_figure_set_refuses_a_name_twice_and_unknown_formats(tmp_path: Path) -> None:
-    with (
-        pytest.raises(StageError, match="two figures"),
-        fg.FigureSet(tmp_path, "png", dpi=30) as figs,
-    ):
-        figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
-        figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
+
+    def add_a_twice() -> None:
+        with fg.FigureSet(tmp_path, "png", dpi=30) as figs:
+            figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
+            figs.add("a", fg.reference_error_figure(np.array([1.0]), "run"))
+
+    with pytest.raises(StageError, match="two figures"):
+        add_a_twice()
     assert list(tmp_path.iterdir()) == []  # existed before: kept, and empty
     with pytest.raises(InputError, match="unknown figure format 'jpg'"):
         fg.FigureSet(tmp_path, "jpg")

@@ -123,7 +123,8 @@ def test_workers_of_linear_cases_import_no_robot_opencv_or_matplotlib(
     run_sweep(spec, tmp_path / "out", scheduler=scheduler, plot_format=None)
     with Client(scheduler) as client:
         loaded = client.run(lambda: sorted(m for m in sys.modules if m.split(".")[0] in HEAVY))
-    assert loaded and all(mods == [] for mods in loaded.values()), loaded
+    assert loaded, loaded
+    assert all(mods == [] for mods in loaded.values()), loaded
 
 
 def test_a_killed_sweep_resumes_with_only_the_missing_cases(tmp_path: Path, scheduler: str) -> None:
