@@ -1,5 +1,6 @@
-"""Throughput of ``vplan sweep``: cases per second for linear, refined and servo cases,
-on the local cluster and on an existing scheduler with two workers.
+"""Throughput of ``vplan sweep``: cases per second for linear, refined and servo cases.
+
+On the local cluster and on an existing scheduler with two workers:
 
 1. The goal, the whole command: ``vplan sweep`` of 240 linear reconstruct+plan cases
    (paper and workcell scenes, noise 0.1 and 0.5 px, 60 seeds, 30 points) as a user runs it

@@ -125,8 +125,9 @@ class UsageError(VplanError):
 
 @contextmanager
 def about(source: str | Path) -> Iterator[None]:
-    """Attach ``source`` to any :class:`VplanError` raised inside that names no source (nor a
-    setting).
+    """Attach ``source`` to any :class:`VplanError` raised inside that names no source.
+
+    An error that already names a source or a setting keeps what it names.
     """
     try:
         yield
@@ -138,8 +139,10 @@ def about(source: str | Path) -> Iterator[None]:
 
 @contextmanager
 def within(label: str) -> Iterator[None]:
-    """Prefix ``label: `` to the message of any :class:`VplanError` raised inside that names no
-    source (an outer :func:`about` then names the file: ``file: label: message``).
+    """Prefix ``label: `` to the message of any :class:`VplanError` raised inside.
+
+    Only errors that name no source nor setting; an outer :func:`about` then names the file:
+    ``file: label: message``.
     """
     try:
         yield

@@ -65,8 +65,9 @@ class Run:
 def load_run(
     runs: Path, key: str, label: str, scene: Scene, trajectory: str | None = None
 ) -> Run | None:
-    """The run ``key`` of the directory ``runs`` (its trajectory ``trajectory_<trajectory or
-    key>.csv``), or None when it was not run.
+    """The run ``key`` of the directory ``runs``, or None when it was not run.
+
+    Its trajectory is ``trajectory_<trajectory or key>.csv``.
     """
     from vplan_cli.io.runlog_reader import read_run_log
     from vplan_cli.io.trajectory import read_trajectory
@@ -317,8 +318,10 @@ class JacobianCheck:
 
 
 def jacobian_check(scene: Scene, q: np.ndarray, h: float = 1e-6) -> JacobianCheck:
-    """``||J - J_fd|| / ||J_fd||`` at ``q`` for our Jacobian, the paper's ``J_img,v`` as
-    printed (k1 in the v rows), and ``jacob0`` used without referring it to the base origin.
+    """``||J - J_fd|| / ||J_fd||`` at ``q`` for three Jacobians.
+
+    Our Jacobian, the paper's ``J_img,v`` as printed (k1 in the v rows), and ``jacob0`` used
+    without referring it to the base origin.
     """
     from vplan_cli.core.geometry import invert, project, skew
     from vplan_cli.core.jacobian import image_jacobian, spatial_jacobian, twist_transform

@@ -1,5 +1,7 @@
-"""The core and the pipeline name no command-line flag: their remedies and settings are
-structured, and the CLI words them as flags (``cli/flags.py``).
+"""The core and the pipeline name no command-line flag.
+
+Their remedies and settings are structured, and the CLI words them as flags
+(``cli/flags.py``).
 """
 
 from __future__ import annotations

@@ -1,6 +1,8 @@
-"""Issue 7 through the commands: a plan behind the camera is refused and writes nothing; a
-refined params file gives the trajectory a std_px column; the one-line report names the
-diagnostics; the servo from noisy learned images converges.
+"""Issue 7 through the commands.
+
+A plan behind the camera is refused and writes nothing; a refined params file gives the
+trajectory a std_px column; the one-line report names the diagnostics; the servo from noisy
+learned images converges.
 """
 
 from __future__ import annotations

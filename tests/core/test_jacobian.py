@@ -171,8 +171,10 @@ def test_perturbations() -> None:
 
 
 def test_eq36_needs_the_base_origin_twist_not_jacob0() -> None:
-    """``jacob0`` gives the end-effector origin velocity; eq. (36) transforms the twist at
-    the base origin. Fed straight in, the chain is far off (``spatial_jacobian`` fixes it).
+    """``jacob0`` gives the end-effector origin velocity, eq. (36) wants the base origin.
+
+    Eq. (36) transforms the twist at the base origin. Fed straight in, the chain is far off
+    (``spatial_jacobian`` fixes it).
     """
     for q in (ROBOT.qr, Q_DESIRED):
         uv, z = pixels(q)

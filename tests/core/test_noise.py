@@ -1,5 +1,7 @@
-"""Issue 7: the refinement without a lucky start, its uncertainty, plans in front of the
-camera, and the servo from noisy learned images (ground truth from tests/scenes.py).
+"""Issue 7: the refinement without a lucky start, and what follows from noisy images.
+
+Its uncertainty, plans in front of the camera, and the servo from noisy learned images
+(ground truth from tests/scenes.py).
 """
 
 from __future__ import annotations
@@ -42,7 +44,9 @@ def noisy(scene: TrueScene, sigma: float, seed: int) -> dict[str, dict[int, tupl
 
 
 def test_the_refinement_starts_where_the_linear_method_refuses() -> None:
-    """Measured case: the linear steps refuse (a homography explains initial -> translated
+    """Measured case: the linear steps refuse, the refinement does not.
+
+    The linear steps refuse (a homography explains initial -> translated
     as well as eq. 18: "coplanar", from noise); the refinement starts from the affine
     factorisation, re-checks coplanarity on every image, fits at the noise level, and
     plans waypoints near a rigid motion of the true model.
@@ -74,8 +78,10 @@ def test_genuinely_degenerate_images_are_still_refused_by_the_refinement() -> No
 
 
 def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
-    """Steps 0 and N+1 are the observed images: their first-order std is the estimated
-    pixel noise itself; in between it is propagated through the fitted parameters.
+    """Steps 0 and N+1 are the observed images: their std is the estimated pixel noise.
+
+    Their first-order std is the estimated pixel noise itself; in between it is propagated
+    through the fitted parameters.
     """
     from tests.scenes import realistic_scene
 

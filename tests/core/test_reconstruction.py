@@ -132,8 +132,9 @@ def test_model_reproduces_the_desired_image_without_blending(scene: TrueScene) -
 @settings(SETTINGS, max_examples=15)
 @given(scene=true_scenes())
 def test_named_results_of_eq_18_24_in_pixel_frame(scene: TrueScene) -> None:
-    """``depths_from_translation`` and ``projective_motion`` by field, against the truth
-    (fed pixel homogeneous points: the normalised frame is then the pixel frame).
+    """``depths_from_translation`` and ``projective_motion`` by field, against the truth.
+
+    Fed pixel homogeneous points: the normalised frame is then the pixel frame.
     """
     from vplan_cli.core.geometry import homogeneous
     from vplan_cli.core.reconstruction import depths_from_translation, projective_motion

@@ -57,8 +57,10 @@ def _path(seed: int, b: int) -> tuple[np.ndarray, np.ndarray]:
 @SETTINGS
 @given(seed=st.integers(0, 2**32 - 1), relative=st.floats(1e-4, 0.02))
 def test_noisy_waypoints_reach_their_least_squares_minimum(seed: int, relative: float) -> None:
-    """Noisy images along a path (noise up to 2 % of the image's span): no worse than the
-    true poses, and scipy's LM started from the fit finds nothing better.
+    """Noisy images along a path: the fit is no worse than the true poses.
+
+    Noise up to 2 % of the image's span; scipy's LM started from the fit finds nothing
+    better.
     """
     K, model, _, _ = _scene(seed, 8, 1)
     R, t = _path(seed, 12)

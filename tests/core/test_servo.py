@@ -124,8 +124,9 @@ def test_estimated_jacobian_with_planned_depths_tolerates_calibration_errors() -
 
 
 def test_an_unreachable_reference_is_left_at_its_least_squares_minimum() -> None:
-    """A reference off the rigid motion (as from noisy learned images) does not stall the run:
-    the robot gets as close as it can (the reducible error falls below the threshold), the
+    """A reference off the rigid motion (as from noisy learned images) does not stall the run.
+
+    The robot gets as close as it can (the reducible error falls below the threshold), the
     summary counts it, and the run goes on to the goal.
     """
     uv, _ = planned(10)
@@ -146,8 +147,10 @@ def test_an_unreachable_reference_is_left_at_its_least_squares_minimum() -> None
 
 
 def test_a_reference_the_plant_cannot_approach_stalls_and_says_where() -> None:
-    """Stalling stays for a run that cannot make progress: here the features must leave
-    a reference that the robot is pinned against by a joint step limit of ~0.
+    """Stalling stays for a run that cannot make progress.
+
+    Here the features must leave a reference that the robot is pinned against by a joint
+    step limit of ~0.
     """
     uv, _ = planned(10)
     run = servo(PLANT, Q0, uv, ServoSettings(max_joint_step=1e-12, stall_window=50))
@@ -275,8 +278,9 @@ def test_an_unreachable_desired_image_converges_at_its_least_squares_minimum() -
 
 
 def test_undamped_start_at_the_singular_qr_does_not_diverge() -> None:
-    """``damping 0`` at the wrist singularity: JᵀJ is singular, the truncated pseudo-inverse
-    takes those steps; the run is not reported as diverged at iteration 0.
+    """``damping 0`` at the wrist singularity: not reported as diverged at iteration 0.
+
+    JᵀJ is singular, the truncated pseudo-inverse takes those steps.
     """
     uv, _ = planned(30)
     run = servo(PLANT, Q0, uv, ServoSettings(damping=0.0, max_iterations=300))

@@ -25,8 +25,9 @@ from vplan_cli.errors import InputError
 def test_the_tracker_finds_every_hold_of_a_timeline(
     fps: float, hold: float, move: float, roles: int, seed: int
 ) -> None:
-    """Tag centres that follow a timeline (noise 0.03 px, as edge-refined centres at 3 grey
-    levels): one segment per hold, in order.
+    """Tag centres that follow a timeline: one segment per hold, in order.
+
+    Noise 0.03 px, as edge-refined centres at 3 grey levels.
     """
     rng = np.random.default_rng(seed)
     timeline = Timeline(tuple(f"r{k}" for k in range(roles)), fps, hold, move)

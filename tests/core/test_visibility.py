@@ -112,8 +112,10 @@ def _brute_force_with_margin(view: InViewScene, sigmas: np.ndarray, margin: floa
 @SETTINGS
 @given(scene=true_scenes(), pad=st.floats(2.0, 60.0))
 def test_kept_in_view_plans_are_in_view_rigid_and_exact(scene: TrueScene, pad: float) -> None:
-    """A camera cropped to the ends: the default plan often leaves; every plan returned is in
-    view, rigid and exact at the ends; a plan is found whenever the brute force finds one.
+    """A camera cropped to the ends: every plan returned is in view, rigid and exact.
+
+    The default plan often leaves; every plan returned is in view, rigid and exact at the
+    ends; a plan is found whenever the brute force finds one.
     """
     view = tight_view(scene, pad)
     rect = ImageRectangle(view.width, view.height)
@@ -280,9 +282,10 @@ def test_profiles_are_monotone_and_exact_at_the_ends() -> None:
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_noisy_refined_inputs_give_in_view_plans_that_end_on_the_observations(seed: int) -> None:
-    """With noisy images and --refine, the plan is in view, ends on the observed images and is
-    as near a rigid motion (true K and model) as the default plan of the same reconstruction
-    (measured: 0.43-0.51 px for both at 0.3 px noise).
+    """With noisy images and --refine, the plan is in view and ends on the observed images.
+
+    It is as near a rigid motion (true K and model) as the default plan of the same
+    reconstruction (measured: 0.43-0.51 px for both at 0.3 px noise).
     """
     base = fixed_scene(desired_rotvec=(0.0, 0.0, 2.5))
     rng = np.random.default_rng(seed)
@@ -315,8 +318,10 @@ def test_brute_force_sanity() -> None:
 def test_via_poses_are_searched_when_no_direct_geodesic_fits(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """With the direct timings taken away, the search turns through a via orientation built
-    from the learning rotations; the plan is still in view, rigid and exact at the ends.
+    """With the direct timings taken away, the search turns through a via orientation.
+
+    The via orientation is built from the learning rotations; the plan is still in view,
+    rigid and exact at the ends.
     """
     import vplan_cli.core.visibility as visibility
 

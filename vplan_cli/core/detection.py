@@ -19,8 +19,10 @@ from vplan_cli.errors import DegenerateGeometryError
 
 
 class Refinement(StrEnum):
-    """Corner refinement of :func:`detect_tags`: ``edges`` (line fits to the tag sides) or
-    OpenCV's own (``subpix`` is cornerSubPix, ``apriltag`` corrected by -0.5 px).
+    """Corner refinement of :func:`detect_tags`.
+
+    ``edges`` (line fits to the tag sides) or OpenCV's own (``subpix`` is cornerSubPix,
+    ``apriltag`` corrected by -0.5 px).
     """
 
     edges = "edges"

@@ -53,8 +53,9 @@ def rotation_angle(R: np.ndarray) -> float:
 
 
 def rotation_angle_from_eigenvalues(eig: np.ndarray) -> float:
-    """θ of eq. (25)/(27) from the eigenvalues ``s, s e^{±jθ}`` of a projective rotation:
-    the largest eigenvalue argument, rad in [0, π].
+    """θ of eq. (25)/(27) from the eigenvalues ``s, s e^{±jθ}`` of a projective rotation.
+
+    The largest eigenvalue argument, rad in [0, π].
     """
     return float(np.max(np.abs(np.angle(eig))))
 

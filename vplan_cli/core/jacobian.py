@@ -209,8 +209,10 @@ POSE_ERROR_AXIS = np.array([1.0, -2.0, 3.0]) / np.sqrt(14.0)
 
 
 def perturbed_pose(bTc: np.ndarray, angle_rad: float, offset_m: float) -> np.ndarray:
-    """``bT̂_c`` for eq. (46): rotated by ``angle_rad`` about, and shifted ``offset_m`` along,
-    the fixed direction :data:`POSE_ERROR_AXIS` (base frame).
+    """``bT̂_c`` for eq. (46): the camera pose with a calibration error.
+
+    Rotated by ``angle_rad`` about, and shifted ``offset_m`` along, the fixed direction
+    :data:`POSE_ERROR_AXIS` (base frame).
     """
     T = np.asarray(bTc, dtype=float).copy()
     T[:3, :3] = rotation_matrix(POSE_ERROR_AXIS * angle_rad) @ T[:3, :3]

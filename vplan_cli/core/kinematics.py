@@ -1,5 +1,6 @@
-"""The manipulator of the paper's §4: a PUMA560 whose forward kinematics and Jacobian
-come from roboticstoolbox's C-backed ETS evaluation.
+"""The manipulator of the paper's §4: a PUMA560.
+
+Its forward kinematics and Jacobian come from roboticstoolbox's C-backed ETS evaluation.
 
 roboticstoolbox is imported inside :func:`puma560` only (it takes ~1.5 s to import), so
 modules that merely name :class:`Manipulator` stay light.
@@ -99,9 +100,10 @@ def _fast_calls(
 
 
 def puma560_model(remove_pedestal: bool = True) -> Any:
-    """Roboticstoolbox's ``models.DH.Puma560`` (a ``DHRobot``); with ``remove_pedestal`` the
-    base is shifted down by ``d1`` so that ``fkine(qr)`` is the paper's ``bT0``
-    (docs/pitfalls.md). The one place the paper's robot is built.
+    """Roboticstoolbox's ``models.DH.Puma560`` (a ``DHRobot``).
+
+    With ``remove_pedestal`` the base is shifted down by ``d1`` so that ``fkine(qr)`` is the
+    paper's ``bT0`` (docs/pitfalls.md). The one place the paper's robot is built.
     """
     import roboticstoolbox as rtb
     from spatialmath import SE3

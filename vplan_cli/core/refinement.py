@@ -300,8 +300,10 @@ def _reprojection_rms(M: np.ndarray, X: np.ndarray, p: np.ndarray) -> float:
 def _initial_pose(
     M: np.ndarray, Y: np.ndarray, p: np.ndarray, z: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The better of two rigid motions of ``Y`` into an image: aligned onto the linear depths
-    ``M^-1 z p`` (eq. 23/24), or resected from the image alone (when the linear fit is poor).
+    """The better of two rigid motions of ``Y`` into an image.
+
+    Aligned onto the linear depths ``M^-1 z p`` (eq. 23/24), or resected from the image alone
+    (when the linear fit is poor).
     """
     candidates = [rigid_alignment(Y, (z[:, None] * p) @ np.linalg.inv(M).T), resection(M, Y, p)]
     return min(candidates, key=lambda Rc: _reprojection_rms(M, Y @ Rc[0].T + Rc[1], p))

@@ -194,8 +194,10 @@ def fit_rigid_motions(K: np.ndarray, model: np.ndarray, uv: np.ndarray) -> Rigid
 def distance_from_rigid_motion(
     K: np.ndarray, model: np.ndarray, uv: np.ndarray
 ) -> tuple[float, float]:
-    """Max and RMS over the (B, N, 2) images of their RMS distance to the nearest rigid
-    motion of the true model (px): the error of a planned trajectory against the truth.
+    """The error of a planned trajectory against the truth.
+
+    Max and RMS over the (B, N, 2) images of their RMS distance to the nearest rigid motion
+    of the true model (px).
     """
     per_image = fit_rigid_motions(K, model, uv).rms_px
     return float(per_image.max()), float(np.sqrt(np.mean(per_image**2)))

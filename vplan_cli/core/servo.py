@@ -1,5 +1,6 @@
-"""Kinematic image-based visual servoing of the fixed camera along planned references
-(paper §3, eq. 45–46, and the point-to-point regulation of §4).
+"""Kinematic image-based visual servoing of the fixed camera along planned references.
+
+Paper §3, eq. 45–46, and the point-to-point regulation of §4.
 
 The plant is simulated exactly: the manipulator's forward kinematics place the feature
 model, the true camera projects it. The controller sees only the pixels, and builds its

@@ -55,8 +55,9 @@ def load_images(capture_file: Path, capture: Capture) -> dict[str, np.ndarray]:
 
 
 def load_frames(capture_file: Path, capture: Capture) -> dict[str, list[np.ndarray]]:
-    """Every frame of every role: the frames of its still segment (``capture --still``), else
-    its one image.
+    """Every frame of every role.
+
+    The frames of its still segment (``capture --still``), else its one image.
 
     Raises:
         InputError: a missing or unreadable image, or one not the size the capture says.

@@ -78,8 +78,10 @@ def plan_in_view(
     margin_px: float = 0.0,
     trajectory_name: str = "trajectory.csv",
 ) -> KeptInView:
-    """The default plan if every feature stays in the image, else the shortest rigid plan that
-    does (centre, timing and via pose searched: :func:`vplan_cli.core.visibility.plan_in_view`).
+    """The default plan if every feature stays in the image, else the shortest one that does.
+
+    The shortest rigid plan in view: centre, timing and via pose searched
+    (:func:`vplan_cli.core.visibility.plan_in_view`).
 
     Args:
         params: the projective motion parameters (``reconstruct``).

@@ -1,5 +1,6 @@
-"""Stage ``reconstruct``: the projective motion parameters of eq. (10) from a features file
-(paper §2.1–2.3), optionally refined by maximum likelihood over the rigid model.
+"""Stage ``reconstruct``: the projective motion parameters of eq. (10) from a features file.
+
+Paper §2.1–2.3, optionally refined by maximum likelihood over the rigid model.
 
 A features file with the camera's lens (its ``camera``) is undistorted first: the method's
 pinhole model holds for the ideal pixels, and the params record the lens so that ``plan``

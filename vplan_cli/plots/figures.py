@@ -221,8 +221,10 @@ def servo_results_figure(
     limits: np.ndarray,
     title: str,
 ) -> Figure:
-    """Figs. 3–8 as the paper lays them out: (a) the error ``f - f_d`` per image coordinate
-    to the constant desired features, (b) the joint trajectories, both against the iteration.
+    """Figs. 3–8 as the paper lays them out.
+
+    (a) the error ``f - f_d`` per image coordinate to the constant desired features, (b) the
+    joint trajectories, both against the iteration.
 
     Args:
         iterations: (M,) iteration numbers of ``feature_errors``.

@@ -161,8 +161,10 @@ def _positive(values: object) -> bool:
 def write_plots(
     summary: SweepSummary, spec: SweepSpec, directory: Path, fmt: PlotFormat = "png", dpi: int = 150
 ) -> list[Path]:
-    """``DIR/error_vs_noise.<fmt>`` (median and p90 plan error per method against the noise)
-    and ``DIR/success_rates.<fmt>`` (ok, and converged with servo, per method), per scene.
+    """``DIR/error_vs_noise.<fmt>`` and ``DIR/success_rates.<fmt>``, per scene.
+
+    The median and p90 plan error per method against the noise, and the success rates (ok,
+    and converged with servo, per method).
     """
     import matplotlib
 

@@ -39,8 +39,9 @@ def _unique(values: list[object], what: str) -> None:
 
 
 class EstimatedJacobian(Model):
-    """The servo's estimated Jacobian and its calibration errors (eq. 46), as ``vplan servo
-    --jacobian estimated`` takes them.
+    """The servo's estimated Jacobian and its calibration errors (eq. 46).
+
+    As ``vplan servo --jacobian estimated`` takes them.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

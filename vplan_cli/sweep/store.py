@@ -196,8 +196,9 @@ class ResultsStore:
 
     @classmethod
     def open(cls, directory: Path, manifest: SweepManifest, cases: list[Case]) -> ResultsStore:
-        """Check ``directory`` for ``manifest`` and read the cases it holds (writes nothing:
-        :meth:`start` does, once the cluster is there).
+        """Check ``directory`` for ``manifest`` and read the cases it holds.
+
+        Writes nothing: :meth:`start` does, once the cluster is there.
 
         Raises:
             InputError: the directory was started with another spec, or its table is not
