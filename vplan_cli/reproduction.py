@@ -1,11 +1,11 @@
-"""The reproduction report of the paper's section 4: every number measured from the runs.
+r"""The reproduction report of the paper's section 4: every number measured from the runs.
 
 ``make figures`` runs the paper scene (plan and servo for every point count, the direct run
 with the plain and the damped pseudo-inverse, a plan about the paper's κ = 0 centre), draws
 the figures and then calls this module, which fills the template ``docs/REPRODUCTION.md.in``
 (``${name}`` placeholders, :class:`string.Template`) with what the run files hold::
 
-    python -m vplan_cli.reproduction --runs out/paper-runs --scene data/scenes/paper.json \\
+    python -m vplan_cli.reproduction --runs out/paper-runs --scene data/scenes/paper.json \
         --points "0 30 40 50 60 80" --figures out/figures --out REPRODUCTION.md
 
 Files read in ``--runs`` (as the Makefile names them): ``params.json``,

@@ -101,7 +101,7 @@ def figures(
     those with 30, 40, 50, 60, 80; Figs. 2 and 9-12 show the run with the
     most points; another run with the same count gets figN_RUN. All figures
     appear together, or none does.
-    """
+    """  # noqa: D301  click reads the backspace character "\b" as "do not rewrap"
     run_paths = list(runs or [])
     traj_paths = list(trajectory or [])
     labels = list(label or [])

@@ -104,7 +104,8 @@ def homography_residual_px(src: np.ndarray, dst: np.ndarray) -> float:
     """RMS transfer error (px) of the best homography ``dst ~ H src`` (normalised DLT).
 
     Args:
-        src, dst: (N, 2) matched pixels, N >= 4.
+        src: (N, 2) pixels, N >= 4.
+        dst: (N, 2) the pixels matched to ``src``.
     """
     Ts, Td = normalising_similarity(src), normalising_similarity(dst)
     a, b = homogeneous(src) @ Ts.T, homogeneous(dst) @ Td.T

@@ -73,14 +73,18 @@ def plan_image_trajectory(
     ``w_i^σ = G0^σ (z_i^0 p_i^0 - g0) + g0 + σ g01`` and ``(u, v) = (w1/w3, w2/w3)``.
 
     Args:
-        G01, g0, g01: the projective parameters in pixels (eq. 11–13, scaled).
-        initial_points: (N, 2) observed initial pixels; initial_depths: (N,) scaled depths.
+        G01: the projective rotation in pixels (eq. 11, scaled).
+        g0: the virtual image point in pixels (eq. 12, scaled).
+        g01: the virtual epipole in pixels (eq. 13, scaled).
+        initial_points: (N, 2) observed initial pixels.
+        initial_depths: (N,) scaled depths of the initial points.
         sigmas: (S,) values in [0, 1].
         normalisation: the conditioning similarity T; the power is taken of ``T G01 T^-1``.
         desired_points: (N, 2) observed desired pixels; when given, the residual of the
             fit at σ = 1 is blended in as ``σ r`` so that the plan ends exactly on the
             observation (a no-op on noise-free data).
-        ids, center: the feature ids and the centre's name, for messages only.
+        ids: the feature ids, for messages only.
+        center: the centre's name, for messages only.
 
     Returns:
         (S, N, 3): ``u, v`` and the scaled depth ``w3`` of every point at every σ.

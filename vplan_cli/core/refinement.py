@@ -265,7 +265,9 @@ def resection(M: np.ndarray, Y: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, 
     """The pose ``R, c`` with ``p ~ M (R Y + c)``: calibrated DLT on ``M^-1 p``, orthonormalised.
 
     Args:
-        M: the current camera (normalised w-space); Y: (N, 3) points; p: (N, 3) homogeneous image.
+        M: the current camera (normalised w-space).
+        Y: (N, 3) model points.
+        p: (N, 3) their homogeneous image.
     """
     x = p @ np.linalg.inv(M).T
     x = x[:, :2] / x[:, 2:3]

@@ -57,7 +57,13 @@ def kept_in_view_figure(
     """Every feature's path: the default plan (dashed), the kept-in-view plan, the servo run.
 
     Args:
-        default_uv, kept_uv: (S, N, 2) planned images; run_uv: (M, N, 2) followed images.
+        default_uv: (S, N, 2) the default plan's images.
+        kept_uv: (S, N, 2) the kept-in-view plan's images.
+        width: the image width, px.
+        height: the image height, px.
+        margin: the margin drawn inside the image's edge, px (0: none).
+        run_uv: (M, N, 2) the images the servo run followed, if any.
+        title: the figure title.
     """
     fig = Figure(figsize=(7.6, 6.0), layout="constrained")
     ax = fig.add_subplot()
