@@ -79,7 +79,9 @@ def _fast_calls(
     try:
         from roboticstoolbox.ets.fknm import ETS_fkine, ETS_jacob0
 
-        handle = ets._fknm
+        # roboticstoolbox has no public accessor for the ETS's compiled handle; the fast calls
+        # are checked against the public methods below and fall back to them.
+        handle = ets._fknm  # noqa: SLF001
         if handle is None or ets.n != len(q_check):
             return public_fk, public_jac
 

@@ -146,12 +146,14 @@ class Plant:
             uv = self.lens.distort(uv)
         return uv, z
 
-    def _projection(self) -> np.ndarray:
+    def projection_matrix(self) -> np.ndarray:
+        """The true 4 x 4 ``[K cT_b; 0 0 0 1]``: base-frame points to ``(z u, z v, z, 1)``."""
         G = np.eye(4)
         G[:3] = self.K @ invert(self.bTc)[:3]
         return G
 
-    def _homogeneous_points(self) -> np.ndarray:
+    def homogeneous_points(self) -> np.ndarray:
+        """(N, 4) ``model_points`` with a column of ones (end-effector frame)."""
         return np.hstack([self.model_points, np.ones((len(self.model_points), 1))])
 
 
@@ -267,9 +269,9 @@ def servo(
     ref_depths = est.reference_depths
     depth_factor = float(est.depth_factor)
 
-    G = plant._projection()
+    G = plant.projection_matrix()
     lens = None if plant.lens is None or plant.lens.is_pinhole else plant.lens
-    P1 = plant._homogeneous_points()
+    P1 = plant.homogeneous_points()
     n = robot.n
     cap = settings.max_iterations
     rows = min(cap, 4095) + 1  # grown by doubling up to cap + 1

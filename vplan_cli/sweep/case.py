@@ -85,7 +85,7 @@ def run_case(scene: Scene, case: Case) -> Outcome:
         out["status"], out["reason"] = "refused", f"{stage}: {_one_line(str(err))}"
     except VplanError as err:
         out["status"], out["reason"] = "failed", f"{stage}: {_one_line(str(err))}"
-    except Exception as err:  # a case never crashes the sweep: the bug is its reason
+    except Exception as err:  # noqa: BLE001  a case never crashes the sweep: the bug is its reason
         text = _one_line(f"{type(err).__name__}: {err}")
         out["status"], out["reason"] = "failed", f"{stage}: internal error ({text})"
     out["case_time_s"] = time.perf_counter() - start

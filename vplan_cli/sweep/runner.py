@@ -210,7 +210,7 @@ def _import_matplotlib_meanwhile() -> None:
 
             matplotlib.use("Agg")
             import matplotlib.pyplot
-        except Exception:  # the plots will say what is wrong
+        except (ImportError, OSError, RuntimeError, ValueError):  # the plots will say what is wrong
             return
 
     threading.Thread(target=load, name="vplan-sweep-matplotlib", daemon=True).start()
@@ -329,7 +329,7 @@ def _check_workers(client: Client, address: str) -> None:
         raise StageError(msg, address) from None
     try:
         versions = client.run(_worker_version)
-    except Exception as err:
+    except Exception as err:  # noqa: BLE001  distributed re-raises the worker's error, any type
         msg = (
             f"the workers cannot run vplan ({type(err).__name__}: {err}): install vplan on "
             "every worker"
@@ -396,7 +396,7 @@ class _Run:
                 key = str(future.key)
                 try:
                     results: list[tuple[int, dict[str, Any]]] = future.result()
-                except Exception as err:
+                except Exception as err:  # noqa: BLE001  the worker's error, any type: lost() sorts it
                     self.lost(key, err)
                 else:
                     self.record(results)
