@@ -114,7 +114,7 @@ def test_reconstruct_names_the_missing_image(scene: Scene) -> None:
         update={"images": features.images.model_copy(update={"rotated": None})}
     )
     with pytest.raises(InputError, match=r"images\.rotated: missing"):
-        pipeline.reconstruct(features, "paper")
+        pipeline.reconstruct(features, Center.paper)
 
 
 def test_servo_reaches_the_desired_pose(scene: Scene) -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from tests.scenes import CUBE, TrueScene, fixed_scene
-from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy
 
 FLAT = np.array([[x, y, 0.05] for x in (0, 0.05, 0.1) for y in (0, 0.05, 0.1)][:8])
@@ -71,7 +71,7 @@ def test_the_same_scene_without_the_defect_reconstructs_under_noise(center: str,
 
 
 def test_a_tiny_but_exact_translation_is_enough() -> None:
-    rec = reconstruct(fixed_scene(translation=(1e-4, 0.0, 0.0)).image_dicts(), "centroid")
+    rec = reconstruct(fixed_scene(translation=(1e-4, 0.0, 0.0)).image_dicts(), Center.centroid)
     assert rec.fits["desired"].residual_max_px < 1e-6
 
 
@@ -80,7 +80,7 @@ def test_an_image_that_is_not_a_pure_translation_is_refused() -> None:
     images = scene.image_dicts()
     images["translated"] = images["desired"]
     with pytest.raises(DegenerateGeometryError, match="translated: a pure translation explains"):
-        reconstruct(images, "centroid")
+        reconstruct(images, Center.centroid)
 
 
 def test_ids_that_differ_between_images_name_the_image_and_ids() -> None:
@@ -90,7 +90,7 @@ def test_ids_that_differ_between_images_name_the_image_and_ids() -> None:
     with pytest.raises(
         InputError, match=r"images.desired: ids \[12\] missing, ids \[99\] not in initial"
     ):
-        reconstruct(images, "centroid")
+        reconstruct(images, Center.centroid)
 
 
 @pytest.mark.parametrize(("center", "role"), [("paper", "rotated"), ("origin", "rotated2")])
@@ -109,4 +109,4 @@ def test_a_centre_names_the_image_it_needs(center: str, role: str) -> None:
 
 def test_centroid_ignores_a_degenerate_rotation_image() -> None:
     images = fixed_scene(rotation=(0.0, 0.0, 0.0)).image_dicts()
-    reconstruct(images, "centroid")
+    reconstruct(images, Center.centroid)

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from tests.scenes import TrueScene, fit_pose, paper_scene
 from vplan_cli.core.planning import plan_reconstruction, plan_std_px, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.core.refinement import plan_parameters, refined_reconstruction
 from vplan_cli.core.simulation import (
     LearningMotions,
@@ -54,8 +54,8 @@ def test_the_refinement_starts_where_the_linear_method_refuses() -> None:
     scene = paper_20_20(9)
     images = noisy(scene, 0.5, 9)
     with pytest.raises(ConditioningError):
-        reconstruct(images, "centroid")
-    rec, report = refined_reconstruction(images, "centroid")
+        reconstruct(images, Center.centroid)
+    rec, report = refined_reconstruction(images, Center.centroid)
     assert report.start == "affine"
     assert report.linear_refusal is not None
     assert report.final_rms_px < 0.8  # sqrt(2) x 0.5 px less the fitted degrees of freedom
@@ -71,10 +71,10 @@ def test_genuinely_degenerate_images_are_still_refused_by_the_refinement() -> No
     images = noisy(scene, 0.3, 1)
     images["translated"] = dict(images["initial"])  # no learning translation at all
     with pytest.raises(DegenerateGeometryError, match="translated"):
-        refined_reconstruction(images, "centroid")
+        refined_reconstruction(images, Center.centroid)
     few = {r: {i: uv for i, uv in list(pts.items())[:5]} for r, pts in noisy(scene, 0.3, 1).items()}
     with pytest.raises(DegenerateGeometryError, match="at least 6"):
-        refined_reconstruction(few, "centroid")
+        refined_reconstruction(few, Center.centroid)
 
 
 def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
@@ -87,7 +87,7 @@ def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
 
     scene = realistic_scene()
     images = noisy(scene, 0.5, 4)
-    rec, report = refined_reconstruction(images, "centroid")
+    rec, report = refined_reconstruction(images, Center.centroid)
     u = report.uncertainty
     assert u is not None
     assert u.plan_covariance.shape == (15 + 5 * 12, 15 + 5 * 12)
@@ -168,11 +168,11 @@ def behind_scene_images() -> dict[str, dict[int, tuple[float, float]]]:
 
 
 def test_a_plan_behind_the_camera_is_refused_naming_step_feature_and_centre() -> None:
-    rec = reconstruct(behind_scene_images(), "paper")
+    rec = reconstruct(behind_scene_images(), Center.paper)
     with pytest.raises(DegenerateGeometryError, match=r"step \d+ .*feature 1\d.*paper centre"):
         plan_reconstruction(rec, sigmas_for(30))
     # the true motion is in front of the camera all along: about the centroid it plans
-    centroid = reconstruct(behind_scene_images(), "centroid")
+    centroid = reconstruct(behind_scene_images(), Center.centroid)
     uv = plan_reconstruction(centroid, sigmas_for(30))
     assert np.all(uv[..., 2] > 0)
     _ = Rotation

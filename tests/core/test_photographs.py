@@ -21,6 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.detection import (
     APRILTAG_REFINE_OFFSET,
+    Refinement,
     TagQuad,
     detect_tags,
     diagonal_intersection,
@@ -160,7 +161,7 @@ def test_centres_under_foreshortening(tilt_deg: int) -> None:
         assert 5 in found.corners
         assert not found.unrefined
         errors.append(float(np.linalg.norm(found.centres()[5] - truth)))
-        april = detect_tags(image, "apriltag")
+        april = detect_tags(image, Refinement.apriltag)
         if 5 in april.corners:
             corrected.append(april.centres()[5] - truth)
     # Measured (6 draws per tilt): max 0.009 px at 40, 0.042 px at 55, 0.035 px at 65 degrees.

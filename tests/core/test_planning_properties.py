@@ -47,7 +47,7 @@ def test_every_waypoint_is_a_rigid_motion_on_the_geodesic(center: Center, scene:
 @given(scene=true_scenes(with_rotation2=True))
 def test_the_centre_moves_on_a_straight_line(scene: TrueScene) -> None:
     """Eq. (17): g0^σ = σ g01 moves the chosen centre linearly, here the true origin and centroid."""
-    for center in ("origin", "centroid"):
+    for center in (Center.origin, Center.centroid):
         sigmas, planned = _plan(scene, center, points=5)
         fits = [fit_pose(scene.K, scene.model, uv).cTe for uv in planned[..., :2]]
         local = np.zeros(3) if center == "origin" else scene.model.mean(axis=0)
@@ -59,7 +59,7 @@ def test_the_centre_moves_on_a_straight_line(scene: TrueScene) -> None:
 @SETTINGS
 @given(scene=true_scenes(with_rotation2=False))
 def test_direct_plan_is_just_the_two_ends(scene: TrueScene) -> None:
-    sigmas, planned = _plan(scene, "centroid", points=0)
+    sigmas, planned = _plan(scene, Center.centroid, points=0)
     np.testing.assert_array_equal(sigmas, [0.0, 1.0])
     np.testing.assert_allclose(planned[0, :, :2], scene.images["initial"], atol=1e-9, rtol=0)
     np.testing.assert_allclose(planned[1, :, :2], scene.images["desired"], atol=1e-9, rtol=0)

@@ -9,7 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from tests.scenes import TrueScene, true_scenes
 from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_image_trajectory
-from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.reconstruction import Center, reconstruct
 
 SETTINGS = settings(
     max_examples=30,
@@ -37,7 +37,7 @@ def _truth(scene: TrueScene) -> dict[str, np.ndarray]:
 @SETTINGS
 @given(scene=true_scenes())
 def test_depths_up_to_scale_eq_18_21(scene: TrueScene) -> None:
-    rec = reconstruct(scene.image_dicts(), "centroid")
+    rec = reconstruct(scene.image_dicts(), Center.centroid)
     truth = _truth(scene)
     scale = truth["z0"].mean()
     np.testing.assert_allclose(rec.initial_depths * scale, truth["z0"], rtol=1e-8)
@@ -48,7 +48,7 @@ def test_depths_up_to_scale_eq_18_21(scene: TrueScene) -> None:
 @SETTINGS
 @given(scene=true_scenes())
 def test_projective_rotation_eq_11_and_its_angle(scene: TrueScene) -> None:
-    rec = reconstruct(scene.image_dicts(), "origin")
+    rec = reconstruct(scene.image_dicts(), Center.origin)
     truth = _truth(scene)
     np.testing.assert_allclose(
         rec.G01, truth["G01"], rtol=1e-7, atol=1e-7 * np.abs(truth["G01"]).max()
@@ -68,7 +68,7 @@ def rotation_matrix_log(R: np.ndarray) -> np.ndarray:
 @SETTINGS
 @given(scene=true_scenes())
 def test_G0r_and_g0_on_the_axis_line_eq_22_23(scene: TrueScene) -> None:
-    rec = reconstruct(scene.image_dicts(), "paper")
+    rec = reconstruct(scene.image_dicts(), Center.paper)
     truth = _truth(scene)
     scale = truth["z0"].mean()
     est = rec.rotations["rotated"]
@@ -89,7 +89,7 @@ def test_G0r_and_g0_on_the_axis_line_eq_22_23(scene: TrueScene) -> None:
 @SETTINGS
 @given(scene=true_scenes())
 def test_origin_recovered_exactly_with_rotated2(scene: TrueScene) -> None:
-    rec = reconstruct(scene.image_dicts(), "origin")
+    rec = reconstruct(scene.image_dicts(), Center.origin)
     truth = _truth(scene)
     scale = truth["z0"].mean()
     np.testing.assert_allclose(rec.g0 * scale, truth["g0"], rtol=1e-7)
@@ -102,7 +102,7 @@ def test_origin_recovered_exactly_with_rotated2(scene: TrueScene) -> None:
 @given(scene=true_scenes(with_rotation2=False))
 def test_centroid_centre_needs_no_rotation_image(scene: TrueScene) -> None:
     images = scene.image_dicts(("initial", "translated", "desired"))
-    rec = reconstruct(images, "centroid")
+    rec = reconstruct(images, Center.centroid)
     truth = _truth(scene)
     scale = truth["z0"].mean()
     centroid_cam = scene.camera_points(scene.cT0).mean(axis=0)
@@ -113,7 +113,7 @@ def test_centroid_centre_needs_no_rotation_image(scene: TrueScene) -> None:
 @given(scene=true_scenes())
 def test_model_reproduces_the_desired_image_without_blending(scene: TrueScene) -> None:
     """Eq. (10) at σ = 1 must give the observed desired image by itself."""
-    for center in ("paper", "centroid", "origin"):
+    for center in (Center.paper, Center.centroid, Center.origin):
         rec = reconstruct(scene.image_dicts(), center)
         end = plan_image_trajectory(
             rec.G01,

@@ -27,7 +27,7 @@ from vplan_cli.core.refinement import (
 )
 from vplan_cli.errors import InputError, Remedy, StageError
 
-CENTERS: tuple[Center, ...] = ("centroid", "paper", "origin")
+CENTERS: tuple[Center, ...] = (Center.centroid, Center.paper, Center.origin)
 
 
 def true_plan(scene: TrueScene, center: Center, sigmas: np.ndarray) -> np.ndarray:
@@ -116,14 +116,16 @@ def test_noise_free_random_scenes_plan_is_the_true_rigid_motion(
 @given(scene=true_scenes(with_rotation2=False))
 def test_noise_free_without_rotation_images(scene: TrueScene) -> None:
     """Centroid from initial, translated and desired alone: K is not fixed, the plan is."""
-    images = scene.image_dicts(required_roles("centroid"))
+    images = scene.image_dicts(required_roles(Center.centroid))
     sigmas = sigmas_for(10)
-    _, report, uv = planned(images, "centroid", sigmas, refine=True)
+    _, report, uv = planned(images, Center.centroid, sigmas, refine=True)
     assert report is not None
     assert report.intrinsics is None
     assert report.roles == ("initial", "translated", "desired")
     span = np.ptp(scene.images["initial"], axis=0).max()
-    np.testing.assert_allclose(uv, true_plan(scene, "centroid", sigmas), atol=1e-6 * max(span, 1.0))
+    np.testing.assert_allclose(
+        uv, true_plan(scene, Center.centroid, sigmas), atol=1e-6 * max(span, 1.0)
+    )
 
 
 def test_absolute_conic_of_two_rotations_is_K_K_transpose() -> None:
@@ -166,7 +168,7 @@ def test_resection_recovers_the_pose() -> None:
 def test_analytic_jacobian_matches_finite_differences() -> None:
     scene = realistic_scene()
     images = noisy(scene, 0.5, 0)
-    rec = reconstruct(images, "origin")
+    rec = reconstruct(images, Center.origin)
     px = usable_images(images, rec.ids)
     model = initial_model(px, rec)
     problem = _Problem(px, rec.normalisation, model)
@@ -219,9 +221,9 @@ def test_noisy_refined_plan_is_nearer_the_rigid_motion_than_the_linear() -> None
     errors = {False: [], True: []}
     for seed in range(6):
         images = noisy(scene, 0.5, seed)
-        truth = true_plan(scene, "origin", sigmas)
+        truth = true_plan(scene, Center.origin, sigmas)
         for refine in (False, True):
-            _, _, uv = planned(images, "origin", sigmas, refine)
+            _, _, uv = planned(images, Center.origin, sigmas, refine)
             errors[refine].append(np.sqrt(np.mean(np.sum((uv - truth) ** 2, axis=-1))))
     assert np.median(errors[True]) < np.median(errors[False])
 
@@ -232,7 +234,7 @@ def test_noisy_refined_plan_is_nearer_the_rigid_motion_than_the_linear() -> None
 def test_no_convergence_is_a_stage_error() -> None:
     scene = realistic_scene()
     images = noisy(scene, 0.5, 1)
-    rec = reconstruct(images, "origin")
+    rec = reconstruct(images, Center.origin)
     with pytest.raises(StageError, match=r"did not converge in 2 evaluations") as err:
         refine_reconstruction(rec.ids, usable_images(images, rec.ids), rec, max_evaluations=2)
     assert err.value.remedy is Remedy.linear
@@ -242,7 +244,7 @@ def test_no_convergence_is_a_stage_error() -> None:
 def test_ids_or_images_that_do_not_match_are_input_errors() -> None:
     scene = realistic_scene()
     images = scene.image_dicts()
-    rec = reconstruct(images, "origin")
+    rec = reconstruct(images, Center.origin)
     px = usable_images(images, rec.ids)
     with pytest.raises(InputError, match="ids differ"):
         refine_reconstruction(rec.ids[::-1], px, rec)
@@ -254,5 +256,5 @@ def test_usable_images_skips_images_with_other_ids() -> None:
     scene = realistic_scene()
     images = scene.image_dicts()
     del images["rotated2"][int(scene.ids[0])]
-    rec = reconstruct(images, "paper")
+    rec = reconstruct(images, Center.paper)
     assert set(usable_images(images, rec.ids)) == {"initial", "translated", "desired", "rotated"}

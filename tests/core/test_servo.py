@@ -13,8 +13,8 @@ from vplan_cli.core.geometry import rotation_angle
 from vplan_cli.core.jacobian import perturbed_intrinsics, perturbed_pose
 from vplan_cli.core.kinematics import puma560
 from vplan_cli.core.planning import plan_image_trajectory, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.servo import Estimate, Plant, ServoSettings, servo
+from vplan_cli.core.reconstruction import Center, reconstruct
+from vplan_cli.core.servo import Estimate, Inverse, Plant, ServoSettings, servo
 from vplan_cli.core.simulation import learning_poses, simulate_images
 from vplan_cli.io.files import read_model
 from vplan_cli.io.params import Params
@@ -43,7 +43,7 @@ def planned(points: int) -> tuple[np.ndarray, np.ndarray]:
         r: {int(i): (float(u), float(v)) for i, (u, v) in zip(ids, uv, strict=True)}
         for r, uv in images.items()
     }
-    prm = Params.of(reconstruct(dicts, "centroid"))
+    prm = Params.of(reconstruct(dicts, Center.centroid))
     plan = plan_image_trajectory(sigmas=sigmas_for(points), **prm.arrays())
     return plan[..., :2], plan[..., 2]
 
@@ -178,7 +178,7 @@ def test_joint_step_limit() -> None:
 
 def test_pinv_at_the_singular_start_stays_finite() -> None:
     uv, _ = planned(60)
-    run = servo(PLANT, Q0, uv, ServoSettings(inverse="pinv", max_iterations=50))
+    run = servo(PLANT, Q0, uv, ServoSettings(inverse=Inverse.pinv, max_iterations=50))
     assert np.all(np.isfinite(run.q))
 
 

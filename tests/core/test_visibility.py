@@ -22,7 +22,7 @@ from tests.inview_scenes import (
 )
 from tests.scenes import TrueScene, fit_pose, fixed_scene, true_scenes
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import ProjectiveReconstruction, reconstruct
+from vplan_cli.core.reconstruction import Center, ProjectiveReconstruction, reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
 from vplan_cli.core.visibility import (
     ROTATE_FIRST,
@@ -119,7 +119,7 @@ def test_kept_in_view_plans_are_in_view_rigid_and_exact(scene: TrueScene, pad: f
     """
     view = tight_view(scene, pad)
     rect = ImageRectangle(view.width, view.height)
-    rec = reconstruct(view.scene.image_dicts(), "centroid")
+    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
     sigmas = sigmas_for(POINTS)
     default = plan_reconstruction(rec, sigmas)
     assume(not _inside(default, rect))
@@ -148,7 +148,7 @@ def _inside(planned: np.ndarray, rect: ImageRectangle) -> bool:
 def test_the_margin_is_kept(scene: TrueScene, pad: float, margin: float) -> None:
     view = tight_view(scene, pad)
     rect = ImageRectangle(view.width, view.height, margin)
-    rec = reconstruct(view.scene.image_dicts(), "centroid")
+    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
     try:
         result = _plan(rec, rect)
     except StageError:
@@ -161,7 +161,7 @@ def test_the_margin_is_kept(scene: TrueScene, pad: float, margin: float) -> None
 def test_every_timing_and_centre_is_rigid(timing: Timing) -> None:
     """Any centre and any pair of profiles is a rigid motion at every waypoint (eq. 14, 17)."""
     scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), "origin")
+    rec = reconstruct(scene.image_dicts(), Center.origin)
     prob = _problem(
         rec.G01,
         rec.g0,
@@ -185,7 +185,7 @@ def test_every_timing_and_centre_is_rigid(timing: Timing) -> None:
 def test_via_poses_are_rigid(via: ViaPose) -> None:
     """Products of powers of G01, G0r, G0r2 are conjugates of rotations: both legs are rigid."""
     scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), "origin")
+    rec = reconstruct(scene.image_dicts(), Center.origin)
     prob = _problem(
         rec.G01,
         rec.g0,
@@ -205,7 +205,7 @@ def test_via_poses_are_rigid(via: ViaPose) -> None:
 def test_the_timings_match_the_true_motion() -> None:
     """Rotate-first about a centre is the true rigid motion that turns about it, then moves."""
     scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), "origin")
+    rec = reconstruct(scene.image_dicts(), Center.origin)
     sigmas = sigmas_for(6)
     prob = _problem(
         rec.G01,
@@ -234,7 +234,7 @@ def test_the_timings_match_the_true_motion() -> None:
 
 def test_a_default_plan_in_view_is_returned_unchanged() -> None:
     scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), "centroid")
+    rec = reconstruct(scene.image_dicts(), Center.centroid)
     result = _plan(rec, ImageRectangle(1280, 1024, 10))
     assert not result.searched
     np.testing.assert_array_equal(
@@ -246,7 +246,7 @@ def test_a_default_plan_in_view_is_returned_unchanged() -> None:
 def test_no_plan_names_the_feature_the_step_and_the_distance() -> None:
     """Ends inside, but a rectangle so tight that nothing fits: how close the best came."""
     view = tight_view(fixed_scene(desired_rotvec=(0.5, -1.5, 0.3)), 1.0)
-    rec = reconstruct(view.scene.image_dicts(), "centroid")
+    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
     rect = ImageRectangle(view.width, view.height)
     assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
     with pytest.raises(StageError, match=r"feature id \d+ [0-9.]+ px outside at step \d+"):
@@ -256,7 +256,7 @@ def test_no_plan_names_the_feature_the_step_and_the_distance() -> None:
 
 def test_ends_outside_the_rectangle_are_refused() -> None:
     scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), "centroid")
+    rec = reconstruct(scene.image_dicts(), Center.centroid)
     with pytest.raises(StageError, match=r"feature id \d+ is .* px outside .* observed"):
         _plan(rec, ImageRectangle(1280, 1024, 470))
 
@@ -293,7 +293,7 @@ def test_noisy_refined_inputs_give_in_view_plans_that_end_on_the_observations(se
     noisy = TrueScene(base.K, base.cT0, base.cT1, base.model, base.motions, images)
     view = tight_view(noisy, 3.0)
     maps = view.scene.image_dicts()
-    rec = reconstruct(maps, "centroid")
+    rec = reconstruct(maps, Center.centroid)
     rec, _ = refine_reconstruction(rec.ids, usable_images(maps, rec.ids), rec)
     rect = ImageRectangle(view.width, view.height)
     default = plan_reconstruction(rec, sigmas_for(POINTS))
@@ -327,7 +327,7 @@ def test_via_poses_are_searched_when_no_direct_geodesic_fits(
 
     monkeypatch.setattr(visibility, "TIMINGS", ())
     view = tight_view(fixed_scene(desired_rotvec=(0.0, 0.0, 2.5)), 3.0)
-    rec = reconstruct(view.scene.image_dicts(), "origin")
+    rec = reconstruct(view.scene.image_dicts(), Center.origin)
     rect = ImageRectangle(view.width, view.height)
     assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
     result = _plan(rec, rect)
