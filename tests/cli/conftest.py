@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,8 +21,12 @@ class Result:
     err: str
 
 
+Vplan = Callable[..., Result]
+"""The ``vplan`` fixture: ``vplan(*args)`` runs the command line with ``str(arg)`` of each."""
+
+
 @pytest.fixture
-def vplan(capsys: pytest.CaptureFixture[str]):  # type: ignore[no-untyped-def]
+def vplan(capsys: pytest.CaptureFixture[str]) -> Vplan:
     def run(*args: object) -> Result:
         capsys.readouterr()
         try:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from tests.cli.conftest import REPO, Result
+from tests.cli.conftest import REPO, Result, Vplan
 from vplan_cli.cli.main import main
 from vplan_cli.io.imagebag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, Frame, write_image_bag
 
@@ -76,7 +76,7 @@ def test_simulate_renders_scenes_with_markers_and_records_the_bag(small: Path) -
     assert (small / "cam.bag").is_file()
 
 
-def test_simulate_keeps_the_analytic_paper_scene_analytic(vplan: Any, tmp_path: Path) -> None:
+def test_simulate_keeps_the_analytic_paper_scene_analytic(vplan: Vplan, tmp_path: Path) -> None:
     result = vplan("simulate", PAPER, "--out", tmp_path / "p")
     assert result.code == 0
     assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["features.json"]
@@ -102,7 +102,7 @@ def test_simulate_keeps_the_analytic_paper_scene_analytic(vplan: Any, tmp_path: 
     ],
 )
 def test_simulate_refuses_scenes_it_cannot_render(
-    vplan: Any, tmp_path: Path, edit: Any, message: str
+    vplan: Vplan, tmp_path: Path, edit: Any, message: str
 ) -> None:
     scene = _small_scene()
     edit(scene)
@@ -115,7 +115,7 @@ def test_simulate_refuses_scenes_it_cannot_render(
 
 
 def test_capture_then_extract_gives_the_simulated_features(
-    vplan: Any, small: Path, tmp_path: Path
+    vplan: Vplan, small: Path, tmp_path: Path
 ) -> None:
     result = vplan(
         "capture",
@@ -139,7 +139,7 @@ def test_capture_then_extract_gives_the_simulated_features(
 
 
 def test_roi_offsets_from_camera_info_are_added_back(
-    vplan: Any, small: Path, tmp_path: Path
+    vplan: Vplan, small: Path, tmp_path: Path
 ) -> None:
     sim = small / "sim"
     roles = ("initial", "translated", "desired")
@@ -192,7 +192,7 @@ def test_roi_offsets_from_camera_info_are_added_back(
     )
 
 
-def test_capture_reads_compressed_images_by_time(vplan: Any, small: Path, tmp_path: Path) -> None:
+def test_capture_reads_compressed_images_by_time(vplan: Vplan, small: Path, tmp_path: Path) -> None:
     frames = ["--frame", "initial=@0", "--frame", "translated=@1.9", "--frame", "desired=@6.3"]
     result = vplan(
         "capture",
@@ -268,7 +268,7 @@ def test_capture_reads_compressed_images_by_time(vplan: Any, small: Path, tmp_pa
     ],
 )
 def test_capture_fails_cleanly(
-    vplan: Any, small: Path, tmp_path: Path, args: list[str], code: int, fragments: list[str]
+    vplan: Vplan, small: Path, tmp_path: Path, args: list[str], code: int, fragments: list[str]
 ) -> None:
     result = vplan("capture", small / "cam.bag", *args, "--out", tmp_path / "out")
     _one_line_error(result, code, *fragments)
@@ -277,7 +277,7 @@ def test_capture_fails_cleanly(
 
 @pytest.mark.parametrize("content", [b"", b"#ROSBAG V2.0\n" + b"\x01" * 64, b"\x89PNG garbage"])
 def test_corrupt_or_missing_bags_are_one_line_errors(
-    vplan: Any, tmp_path: Path, content: bytes
+    vplan: Vplan, tmp_path: Path, content: bytes
 ) -> None:
     bag = tmp_path / "bad.bag"
     bag.write_bytes(content)
@@ -311,7 +311,7 @@ def _capture_with_a_tag_hidden(small: Path, tmp_path: Path) -> Path:
 
 
 def test_extract_names_the_image_and_the_ids_missing(
-    vplan: Any, small: Path, tmp_path: Path
+    vplan: Vplan, small: Path, tmp_path: Path
 ) -> None:
     capture = _capture_with_a_tag_hidden(small, tmp_path)
     result = vplan("extract", capture, "--out", tmp_path / "f.json")
@@ -327,7 +327,7 @@ def test_extract_names_the_image_and_the_ids_missing(
     assert all(sorted(points) == [0, 1, 2, 3, 4, 6, 7] for points in got.values())
 
 
-def test_extract_fails_cleanly_on_bad_captures(vplan: Any, small: Path, tmp_path: Path) -> None:
+def test_extract_fails_cleanly_on_bad_captures(vplan: Vplan, small: Path, tmp_path: Path) -> None:
     capture = _capture_with_a_tag_hidden(small, tmp_path)
     (tmp_path / "rotated.png").unlink()
     _one_line_error(
@@ -347,7 +347,7 @@ def test_extract_fails_cleanly_on_bad_captures(vplan: Any, small: Path, tmp_path
     assert not (tmp_path / "f.json").exists()
 
 
-def test_bag_storage_options_are_checked(vplan: Any, tmp_path: Path) -> None:
+def test_bag_storage_options_are_checked(vplan: Vplan, tmp_path: Path) -> None:
     result = vplan("simulate", WORKCELL, "--out", tmp_path / "a", "--bag-storage", "mcap")
     _one_line_error(result, 2, "--bag-storage: needs --bag")
     result = vplan(
@@ -367,7 +367,7 @@ def test_bag_storage_options_are_checked(vplan: Any, tmp_path: Path) -> None:
 
 
 def test_tags_out_of_the_image_are_warned_about_then_named_by_extract(
-    vplan: Any, tmp_path: Path
+    vplan: Vplan, tmp_path: Path
 ) -> None:
     scene = _small_scene()
     scene["camera"]["width"] = 400  # the right-hand tags leave the sensor

@@ -205,7 +205,7 @@ def test_errors_are_one_line_and_leave_nothing(
     capsys: pytest.CaptureFixture[str],
     make,
     code: int,
-    message: str,  # type: ignore[no-untyped-def]
+    message: str,
 ) -> None:
     args = [a.format(tmp=tmp_path) for a in make(tmp_path)]
     out = tmp_path / "figs"

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import REPO
+from tests.cli.conftest import REPO, Vplan
 from vplan_cli.io.files import read_model
 from vplan_cli.io.inview import PlanRecord
 from vplan_cli.io.runlog_reader import read_run_log
@@ -56,7 +56,7 @@ def test_the_image_size_travels_from_the_scene_to_the_params(edge_params: Path) 
 def test_workcell_edge_servo_keeps_every_feature_in_view(
     tmp_path: Path,
     edge_params: Path,
-    vplan,  # type: ignore[no-untyped-def]
+    vplan: Vplan,
 ) -> None:
     default = tmp_path / "default.csv"
     assert vplan("plan", edge_params, "--points", 30, "--out", default).code == 0
@@ -101,7 +101,7 @@ def test_workcell_edge_servo_keeps_every_feature_in_view(
 def test_the_default_plan_in_view_is_written_unchanged(
     tmp_path: Path,
     edge_params: Path,
-    vplan,  # type: ignore[no-untyped-def]
+    vplan: Vplan,
 ) -> None:
     plain, kept = tmp_path / "plain.csv", tmp_path / "kept.csv"
     assert vplan("plan", edge_params, "--points", 5, "--out", plain).code == 0
@@ -127,7 +127,7 @@ def test_the_default_plan_in_view_is_written_unchanged(
 def test_bad_input_writes_nothing(
     tmp_path: Path,
     edge_params: Path,
-    vplan,  # type: ignore[no-untyped-def]
+    vplan: Vplan,
     args: list[str],
     code: int,
     source: str,
@@ -146,7 +146,7 @@ def test_bad_input_writes_nothing(
     assert not list(tmp_path.glob(".t*")), "temporary left behind"
 
 
-def test_auto_needs_a_recorded_image_size(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_auto_needs_a_recorded_image_size(tmp_path: Path, vplan: Vplan) -> None:
     sim = tmp_path / "sim"
     assert vplan("simulate", REPO / "data" / "scenes" / "paper.json", "--out", sim).code == 0
     params = tmp_path / "params.json"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tests.cli.conftest import PAPER_SCENE
+from tests.cli.conftest import PAPER_SCENE, Vplan
 from tests.core.test_noise import behind_scene_images
 from vplan_cli.io.features import Features, ImageFeatures, Images
 from vplan_cli.io.files import write_model
@@ -21,7 +21,7 @@ from vplan_cli.io.files import write_model
 WORKCELL = PAPER_SCENE.parent / "workcell.json"
 
 
-def test_plan_behind_the_camera_exits_1_and_writes_nothing(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_plan_behind_the_camera_exits_1_and_writes_nothing(tmp_path: Path, vplan: Vplan) -> None:
     images = behind_scene_images()
     write_model(
         tmp_path / "f.json",
@@ -53,7 +53,9 @@ def test_plan_behind_the_camera_exits_1_and_writes_nothing(tmp_path: Path, vplan
     assert not (tmp_path / "t.csv").exists()
 
 
-def test_noisy_workcell_refined_plan_has_std_and_the_servo_converges(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_noisy_workcell_refined_plan_has_std_and_the_servo_converges(
+    tmp_path: Path, vplan: Vplan
+) -> None:
     """The issue's case: workcell, 0.5 px, seed 3 used to stall on reference 0."""
     from vplan_cli.io.files import read_model
     from vplan_cli.io.scene import Scene

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE
+from tests.cli.conftest import PAPER_SCENE, Vplan
 from vplan_cli.core import refinement
 
 
 @pytest.fixture
-def noisy_features(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-def]
+def noisy_features(tmp_path: Path, vplan: Vplan) -> Path:
     res = vplan(
         "simulate", PAPER_SCENE, "--out", tmp_path / "sim", "--noise", "0.01", "--seed", "1"
     )
@@ -21,7 +21,9 @@ def noisy_features(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-de
     return tmp_path / "sim" / "features.json"
 
 
-def test_refine_records_the_report_and_plans(tmp_path: Path, noisy_features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_refine_records_the_report_and_plans(
+    tmp_path: Path, noisy_features: Path, vplan: Vplan
+) -> None:
     params, linear = tmp_path / "params.json", tmp_path / "linear.json"
     res = vplan("reconstruct", noisy_features, "--out", params, "--center", "centroid", "--refine")
     assert res.code == 0, res.err
@@ -44,8 +46,8 @@ def test_refine_records_the_report_and_plans(tmp_path: Path, noisy_features: Pat
 def test_refinement_that_does_not_converge_fails_cleanly(
     tmp_path: Path,
     noisy_features: Path,
-    vplan,
-    monkeypatch: pytest.MonkeyPatch,  # type: ignore[no-untyped-def]
+    vplan: Vplan,
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.setattr(refinement, "MAX_EVALUATIONS", 1)
     out = tmp_path / "params.json"

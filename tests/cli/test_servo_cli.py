@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE
+from tests.cli.conftest import PAPER_SCENE, Vplan
 from vplan_cli.io.runlog_reader import read_run_log
 
 
@@ -33,7 +33,7 @@ def plans(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
     return out
 
 
-def _clean_failure(res, code: int, source: str, outputs: list[Path], match: str = "") -> None:  # type: ignore[no-untyped-def]
+def _clean_failure(res, code: int, source: str, outputs: list[Path], match: str = "") -> None:
     assert res.code == code, (res.code, res.err)
     lines = res.err.strip().splitlines()
     assert len(lines) == 1, res.err
@@ -44,7 +44,7 @@ def _clean_failure(res, code: int, source: str, outputs: list[Path], match: str 
         assert not list(path.parent.glob(f".{path.name}*")), "temporary left behind"
 
 
-def rewrite(src: Path, dst: Path, change) -> Path:  # type: ignore[no-untyped-def]
+def rewrite(src: Path, dst: Path, change) -> Path:
     with src.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     with dst.open("w", newline="") as handle:
@@ -54,7 +54,7 @@ def rewrite(src: Path, dst: Path, change) -> Path:  # type: ignore[no-untyped-de
     return dst
 
 
-def test_sixty_points_converge(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_sixty_points_converge(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     bag, summary = tmp_path / "run.mcap", tmp_path / "summary.json"
     res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", bag, "--summary", summary)
     assert res.code == 0, res.err
@@ -82,7 +82,9 @@ def test_sixty_points_converge(tmp_path: Path, plans, vplan) -> None:  # type: i
     np.testing.assert_allclose(np.diff(log.joints.stamps), 10_000_000)
 
 
-def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_direct_run_is_reported_outside_the_limits(
+    tmp_path: Path, plans: dict[int, Path], vplan: Vplan
+) -> None:
     summary = tmp_path / "s.json"
     res = vplan(
         "servo",
@@ -101,7 +103,9 @@ def test_direct_run_is_reported_outside_the_limits(tmp_path: Path, plans, vplan)
     assert "OUTSIDE the scene's limits" in res.out
 
 
-def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_not_converged_exits_3_with_log_and_summary(
+    tmp_path: Path, plans: dict[int, Path], vplan: Vplan
+) -> None:
     bag, summary = tmp_path / "run.bag", tmp_path / "s.json"
     res = vplan(
         "servo",
@@ -125,7 +129,7 @@ def test_not_converged_exits_3_with_log_and_summary(tmp_path: Path, plans, vplan
     assert len(read_run_log(bag).joints.values) == 41
 
 
-def test_estimated_jacobian(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_estimated_jacobian(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     summary = tmp_path / "s.json"
     res = vplan(
         "servo",
@@ -157,7 +161,7 @@ def test_estimated_jacobian(tmp_path: Path, plans, vplan) -> None:  # type: igno
     assert (tmp_path / "run_dir" / "metadata.yaml").is_file()
 
 
-def test_ids_must_match_the_scene(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_ids_must_match_the_scene(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     bad = rewrite(
         plans[60],
         tmp_path / "t.csv",
@@ -168,14 +172,16 @@ def test_ids_must_match_the_scene(tmp_path: Path, plans, vplan) -> None:  # type
     _clean_failure(res, 1, str(bad), outs, "missing [8], extra [18]")
 
 
-def test_trajectory_of_another_scene(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_trajectory_of_another_scene(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     bad = rewrite(plans[60], tmp_path / "t.csv", lambda r: {**r, "u": str(float(r["u"]) + 30.0)})
     outs = [tmp_path / "run.mcap", tmp_path / "s.json"]
     res = vplan("servo", bad, "--scene", PAPER_SCENE, "--out", outs[0], "--summary", outs[1])
     _clean_failure(res, 1, str(bad), outs, "planned for another scene")
 
 
-def test_planned_depths_need_the_depth_column(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_planned_depths_need_the_depth_column(
+    tmp_path: Path, plans: dict[int, Path], vplan: Vplan
+) -> None:
     bare = rewrite(
         plans[60], tmp_path / "t.csv", lambda r: {k: v for k, v in r.items() if k != "depth"}
     )
@@ -184,7 +190,7 @@ def test_planned_depths_need_the_depth_column(tmp_path: Path, plans, vplan) -> N
     _clean_failure(res, 1, str(bare), outs, "no depth column")
 
 
-def test_scene_without_robot(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_scene_without_robot(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     data = json.loads(PAPER_SCENE.read_text())
     del data["robot"]
     scene = tmp_path / "scene.json"
@@ -205,19 +211,23 @@ def test_scene_without_robot(tmp_path: Path, plans, vplan) -> None:  # type: ign
         (["--inverse", "svd"], "--inverse"),
     ],
 )
-def test_bad_options(tmp_path: Path, plans, vplan, args: list[str], option: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_options(
+    tmp_path: Path, plans: dict[int, Path], vplan: Vplan, args: list[str], option: str
+) -> None:
     out = tmp_path / "run.mcap"
     res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", out, *args)
     _clean_failure(res, 2, option, [out])
 
 
-def test_missing_trajectory(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_missing_trajectory(tmp_path: Path, vplan: Vplan) -> None:
     out = tmp_path / "run.mcap"
     res = vplan("servo", tmp_path / "nope.csv", "--scene", PAPER_SCENE, "--out", out)
     _clean_failure(res, 1, str(tmp_path / "nope.csv"), [out], "no such file")
 
 
-def test_refuses_to_replace_a_directory_that_is_not_a_bag(tmp_path: Path, plans, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_refuses_to_replace_a_directory_that_is_not_a_bag(
+    tmp_path: Path, plans: dict[int, Path], vplan: Vplan
+) -> None:
     victim = tmp_path / "results"
     victim.mkdir()
     (victim / "keep.txt").write_text("precious")

@@ -11,19 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE
+from tests.cli.conftest import PAPER_SCENE, Vplan
 
 ROLES = ("initial", "translated", "rotated", "desired", "rotated2")
 
 
 @pytest.fixture
-def features(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-def]
+def features(tmp_path: Path, vplan: Vplan) -> Path:
     res = vplan("simulate", PAPER_SCENE, "--out", tmp_path / "sim")
     assert res.code == 0, res.err
     return tmp_path / "sim" / "features.json"
 
 
-def _assert_clean_failure(res, code: int, source: str, output: Path, match: str = "") -> None:  # type: ignore[no-untyped-def]
+def _assert_clean_failure(res, code: int, source: str, output: Path, match: str = "") -> None:
     assert res.code == code, (res.code, res.err)
     lines = res.err.strip().splitlines()
     assert len(lines) == 1, res.err
@@ -34,7 +34,7 @@ def _assert_clean_failure(res, code: int, source: str, output: Path, match: str 
     assert not [p for p in output.parent.glob(f".{output.name}*")], "temporary file left behind"
 
 
-def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan: Vplan) -> None:
     data = json.loads(features.read_text())
     assert set(data["images"]) == set(ROLES)
     assert [p["id"] for p in data["images"]["initial"]["points"]] == list(range(1, 9))
@@ -61,8 +61,8 @@ def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan) -> None
 
 @pytest.mark.parametrize("center", ["centroid", "paper", "origin"])
 def test_every_centre_and_the_direct_plan(
-    tmp_path: Path, features: Path, vplan, center: str
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, features: Path, vplan: Vplan, center: str
+) -> None:
     params = tmp_path / "params.json"
     assert vplan("reconstruct", features, "--out", params, "--center", center).code == 0
     traj = tmp_path / "direct.csv"
@@ -70,7 +70,7 @@ def test_every_centre_and_the_direct_plan(
     assert len(list(csv.DictReader(traj.open()))) == 2 * 8
 
 
-def test_noise_is_seeded(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_noise_is_seeded(tmp_path: Path, vplan: Vplan) -> None:
     a, b, c = (tmp_path / n for n in "abc")
     vplan("simulate", PAPER_SCENE, "--out", a, "--noise", 0.5, "--seed", 3)
     vplan("simulate", PAPER_SCENE, "--out", b, "--noise", 0.5, "--seed", 3)
@@ -82,7 +82,7 @@ def test_noise_is_seeded(tmp_path: Path, vplan) -> None:  # type: ignore[no-unty
     assert 0.1 < np.std(ua - uc) < 1.5
 
 
-def _features_with(features: Path, tmp_path: Path, edit) -> Path:  # type: ignore[no-untyped-def]
+def _features_with(features: Path, tmp_path: Path, edit) -> Path:
     data = json.loads(features.read_text())
     edited = edit(data)
     path = tmp_path / "bad.json"
@@ -90,7 +90,7 @@ def _features_with(features: Path, tmp_path: Path, edit) -> Path:  # type: ignor
     return path
 
 
-def _drop_ids(keep: int):  # type: ignore[no-untyped-def]
+def _drop_ids(keep: int):
     def edit(d: dict) -> None:
         for img in d["images"].values():
             img["points"] = img["points"][:keep]
@@ -98,7 +98,7 @@ def _drop_ids(keep: int):  # type: ignore[no-untyped-def]
     return edit
 
 
-def _same_as_initial(role: str):  # type: ignore[no-untyped-def]
+def _same_as_initial(role: str):
     def edit(d: dict) -> None:
         d["images"][role] = d["images"]["initial"]
 
@@ -142,7 +142,7 @@ BAD_FEATURES = {
 
 
 @pytest.mark.parametrize("case", sorted(BAD_FEATURES))
-def test_bad_features_fail_cleanly(tmp_path: Path, features: Path, vplan, case: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_features_fail_cleanly(tmp_path: Path, features: Path, vplan: Vplan, case: str) -> None:
     edit, match = BAD_FEATURES[case]
     bad = _features_with(features, tmp_path, edit)
     out = tmp_path / "params.json"
@@ -150,7 +150,7 @@ def test_bad_features_fail_cleanly(tmp_path: Path, features: Path, vplan, case: 
     _assert_clean_failure(res, 1, str(bad), out, match)
 
 
-def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan: Vplan) -> None:
     scene = json.loads(PAPER_SCENE.read_text())
     for f in scene["features"]:
         f["position"][2] = 0.0
@@ -163,7 +163,7 @@ def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan) -> None:  # type:
     _assert_clean_failure(res, 1, str(tmp_path / "sim" / "features.json"), out, "coplanar")
 
 
-def test_missing_and_unreadable_inputs(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_missing_and_unreadable_inputs(tmp_path: Path, vplan: Vplan) -> None:
     out = tmp_path / "p.json"
     _assert_clean_failure(
         vplan("reconstruct", tmp_path / "nope.json", "--out", out),
@@ -184,7 +184,7 @@ def test_missing_and_unreadable_inputs(tmp_path: Path, vplan) -> None:  # type: 
     )
 
 
-def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan: Vplan) -> None:
     params = tmp_path / "params.json"
     assert vplan("reconstruct", features, "--out", params).code == 0
     data = json.loads(params.read_text())
@@ -214,8 +214,8 @@ def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan) -> None:
     ],
 )
 def test_bad_usage_exits_2(
-    tmp_path: Path, features: Path, vplan, args: list[str], option: str
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, features: Path, vplan: Vplan, args: list[str], option: str
+) -> None:
     params = tmp_path / "params.json"
     vplan("reconstruct", features, "--out", params)
     out = tmp_path / "out.csv"
@@ -242,7 +242,7 @@ def test_reconstruct_and_plan_import_no_heavy_module(tmp_path: Path, features: P
     assert res.stdout.strip().splitlines()[-1] == "HEAVY=", f"heavy modules imported: {res.stdout}"
 
 
-def test_version_help_and_unknown_command(vplan) -> None:  # type: ignore[no-untyped-def]
+def test_version_help_and_unknown_command(vplan: Vplan) -> None:
     from vplan_cli import __version__
 
     res = vplan("--version")
@@ -257,7 +257,7 @@ def test_version_help_and_unknown_command(vplan) -> None:  # type: ignore[no-unt
     assert len(res.err.strip().splitlines()) == 1
 
 
-def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan: Vplan) -> None:
     data = json.loads(features.read_text())
     data["images"]["desired"]["points"][0]["u"] = 1e300
     bad = tmp_path / "huge.json"
@@ -269,8 +269,8 @@ def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan
 
 
 def test_an_unexpected_failure_is_still_one_line(
-    tmp_path: Path, features: Path, vplan, monkeypatch: pytest.MonkeyPatch
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, features: Path, vplan: Vplan, monkeypatch: pytest.MonkeyPatch
+) -> None:
     import vplan_cli.core.reconstruction as rec
 
     def broken(*args: object, **kwargs: object) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.cli.conftest import REPO
+from tests.cli.conftest import REPO, Vplan
 from vplan_cli.cli.main import main
 from vplan_cli.io.imagebag import CAMERA_INFO_TOPIC, IMAGE_TOPIC
 
@@ -41,7 +41,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_still_segments_become_the_roles_and_extract_averages_them(
-    vplan: Any, recording: Path, tmp_path: Path
+    vplan: Vplan, recording: Path, tmp_path: Path
 ) -> None:
     roles = "initial,translated,rotated,desired"
     result = vplan(
@@ -72,7 +72,7 @@ def test_still_segments_become_the_roles_and_extract_averages_them(
 
 
 def test_a_segment_count_that_differs_from_the_roles_lists_the_segments(
-    vplan: Any, recording: Path, tmp_path: Path
+    vplan: Vplan, recording: Path, tmp_path: Path
 ) -> None:
     """Two holds of 1 s (2 Hz) for three roles: exit 1, the segments listed, nothing written."""
     import cv2
@@ -101,7 +101,7 @@ def test_a_segment_count_that_differs_from_the_roles_lists_the_segments(
     assert not (tmp_path / "cap").exists()
 
 
-def test_still_and_frame_options_are_checked(vplan: Any, recording: Path, tmp_path: Path) -> None:
+def test_still_and_frame_options_are_checked(vplan: Vplan, recording: Path, tmp_path: Path) -> None:
     bag = recording / "rec.bag"
     base = ["capture", bag, "--topic", IMAGE_TOPIC, "--out", tmp_path / "c"]
     for extra, fragment in [

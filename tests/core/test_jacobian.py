@@ -85,7 +85,7 @@ def test_whole_chain_against_finite_differences(offset: np.ndarray, s: float) ->
 
 @settings(max_examples=60, deadline=None)
 @given(intrinsics, rotations, vectors, st.integers(1, 12), st.integers(0, 2**32 - 1))
-def test_fast_form_equals_the_literal_product(K_hat, R, t, N, seed) -> None:  # type: ignore[no-untyped-def]
+def test_fast_form_equals_the_literal_product(K_hat, R, t, N, seed) -> None:
     """Also with depths unrelated to the pixels: the estimated Jacobian of eq. (46)."""
     rng = np.random.default_rng(seed)
     cTb = np.eye(4)
@@ -115,7 +115,7 @@ def camera_motion_fd(K_: np.ndarray, X: np.ndarray, twist: np.ndarray) -> np.nda
 
 @settings(max_examples=40, deadline=None)
 @given(intrinsics, st.integers(0, 2**32 - 1))
-def test_image_jacobian_maps_the_camera_twist(K_, seed) -> None:  # type: ignore[no-untyped-def]
+def test_image_jacobian_maps_the_camera_twist(K_, seed) -> None:
     rng = np.random.default_rng(seed)
     X = rng.uniform([-1, -1, 1], [1, 1, 4], (5, 3))
     twist = rng.normal(size=6)
@@ -146,7 +146,7 @@ def test_the_papers_printed_v_rows_are_a_typo() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(rotations, vectors, vectors, vectors, vectors)
-def test_twist_transform_eq36(R, t, V_b, W_b, X_b) -> None:  # type: ignore[no-untyped-def]
+def test_twist_transform_eq36(R, t, V_b, W_b, X_b) -> None:
     """A body point at ``X_b`` moving as ``V_b + Ω_b × X_b`` seen from the camera."""
     cTb = np.eye(4)
     cTb[:3, :3], cTb[:3, 3] = R, t

@@ -22,7 +22,7 @@ from vplan_cli.errors import InputError
 from vplan_cli.io.runlog_reader import RUN_TOPICS, read_run_log
 
 
-def _assert_equal(log, run, path: Path) -> None:  # type: ignore[no-untyped-def]
+def _assert_equal(log, run, path: Path) -> None:
     assert log.source == path
     assert log.start_ns == int(run.stamps[0])
     assert log.joint_names == ("q1", "q2", "q3", "q4", "q5", "q6")
@@ -207,7 +207,7 @@ def _truncated(path: Path) -> None:
 
 @pytest.mark.parametrize("suffix", [".bag", ".mcap"])
 @pytest.mark.parametrize("make", [_garbage, _empty, _truncated])
-def test_unreadable_bag_is_one_input_error(tmp_path: Path, suffix: str, make) -> None:  # type: ignore[no-untyped-def]
+def test_unreadable_bag_is_one_input_error(tmp_path: Path, suffix: str, make) -> None:
     path = tmp_path / f"run{suffix}"
     make(path)
     with pytest.raises(InputError, match="cannot read bag: ") as info:
@@ -224,7 +224,7 @@ def test_unreadable_bag_is_one_input_error(tmp_path: Path, suffix: str, make) ->
         (lambda p: p.write_text("a,b\n"), "not a bag: expected a ROS1 \\*.bag"),
     ],
 )
-def test_not_a_bag(tmp_path: Path, make, message: str) -> None:  # type: ignore[no-untyped-def]
+def test_not_a_bag(tmp_path: Path, make, message: str) -> None:
     path = tmp_path / "run.csv"
     make(path)
     with pytest.raises(InputError, match=message) as info:

@@ -14,7 +14,7 @@ from vplan_cli.io.scene import Scene
 PAPER = Path(__file__).resolve().parents[2] / "data" / "scenes" / "paper.json"
 
 
-def _edited(tmp_path: Path, edit) -> Path:  # type: ignore[no-untyped-def]
+def _edited(tmp_path: Path, edit) -> Path:
     data = json.loads(PAPER.read_text())
     edit(data)
     path = tmp_path / "scene.json"
@@ -51,7 +51,7 @@ def test_paper_scene_matches_the_paper() -> None:
         (lambda d: d.pop("camera"), "camera"),
     ],
 )
-def test_bad_scene_fields_are_named(tmp_path: Path, edit, match: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_scene_fields_are_named(tmp_path: Path, edit, match: str) -> None:
     path = _edited(tmp_path, edit)
     with pytest.raises(InputError, match=match) as info:
         read_model(path, Scene)

@@ -12,13 +12,13 @@ from vplan_cli.errors import InputError, StageError
 from vplan_cli.plots import figures as fg
 
 
-def _line(fig, gid: str):  # type: ignore[no-untyped-def]
+def _line(fig, gid: str):
     found = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == gid]
     assert len(found) == 1, f"{gid}: {len(found)} lines"
     return found[0]
 
 
-def _xy(fig, gid: str) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[no-untyped-def]
+def _xy(fig, gid: str) -> tuple[np.ndarray, np.ndarray]:
     line = _line(fig, gid)
     return np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
 

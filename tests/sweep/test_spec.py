@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, REPO
+from tests.cli.conftest import PAPER_SCENE, REPO, Vplan
 from vplan_cli.errors import InputError
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene, learning_motions
@@ -92,7 +92,7 @@ def test_servo_needs_a_robot_and_scenes_must_exist(tmp_path: Path) -> None:
         load(path)
 
 
-def test_a_case_draws_the_noise_that_vplan_simulate_draws(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_a_case_draws_the_noise_that_vplan_simulate_draws(tmp_path: Path, vplan: Vplan) -> None:
     assert (
         vplan("simulate", PAPER_SCENE, "--out", tmp_path, "--noise", "0.3", "--seed", "17").code
         == 0

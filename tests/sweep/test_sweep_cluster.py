@@ -63,7 +63,7 @@ def _table(path: Path) -> list[dict[str, str]]:
 
 def test_local_and_scheduler_paths_give_the_same_table(
     tmp_path: Path, scheduler: str, vplan
-) -> None:  # type: ignore[no-untyped-def]
+) -> None:
     spec = _write(
         tmp_path / "spec.json",
         {
