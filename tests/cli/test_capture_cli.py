@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from tests.cli.conftest import REPO, Result, Vplan
+from tests.images import imread
 from vplan_cli.cli.main import main
 from vplan_cli.io.imagebag import CAMERA_INFO_TOPIC, IMAGE_TOPIC, Frame, write_image_bag
 
@@ -24,7 +25,7 @@ FRAMES = ["--frame", "initial=0", "--frame", "translated=1", "--frame", "desired
 
 
 def _small_scene() -> dict[str, Any]:
-    scene = json.loads(WORKCELL.read_text())
+    scene: dict[str, Any] = json.loads(WORKCELL.read_text())
     K = scene["camera"]["K"]
     scene["camera"]["K"] = [[K[0][0] / 2, 0, K[0][2] / 2], [0, K[1][1] / 2, K[1][2] / 2], [0, 0, 1]]
     scene["camera"]["width"], scene["camera"]["height"] = 640, 512
@@ -70,7 +71,7 @@ def test_simulate_renders_scenes_with_markers_and_records_the_bag(small: Path) -
     assert capture["source"]["storage"] == "ros1"
     assert len(capture["images"]["rotated"]["joints"]) == 6
     for role, entry in capture["images"].items():
-        image = cv2.imread(str(sim / entry["file"]), cv2.IMREAD_UNCHANGED)
+        image = imread(sim / entry["file"])
         assert image.shape == (512, 640), role
         assert image.dtype == np.uint8, role
     assert (small / "cam.bag").is_file()
@@ -146,9 +147,7 @@ def test_roi_offsets_from_camera_info_are_added_back(
     x0, y0, w, h = 64, 48, 560, 420
     frames = [
         Frame(
-            image=cv2.imread(str(sim / f"{role}.png"), cv2.IMREAD_UNCHANGED)[
-                y0 : y0 + h, x0 : x0 + w
-            ],
+            image=imread(sim / f"{role}.png")[y0 : y0 + h, x0 : x0 + w],
             stamp_ns=10**18 + k * 10**9,
             sensor_size=(640, 512),
             roi_offset=(x0, y0),
@@ -303,7 +302,7 @@ def _capture_with_a_tag_hidden(small: Path, tmp_path: Path) -> Path:
         if item.suffix in (".png", ".json"):
             (tmp_path / item.name).write_bytes(item.read_bytes())
     truth = _features(sim / "features.json")["desired"][5]
-    image = cv2.imread(str(tmp_path / "desired.png"), cv2.IMREAD_UNCHANGED)
+    image = imread(tmp_path / "desired.png")
     u, v = np.round(truth).astype(int)
     image[v - 12 : v + 12, u - 12 : u + 12] = 110
     cv2.imwrite(str(tmp_path / "desired.png"), image)

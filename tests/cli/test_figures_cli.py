@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +42,21 @@ def _trajectory(path: Path, run: SampleRun, steps: int = 6) -> Trajectory:
     return traj
 
 
+@dataclass(frozen=True)
+class Inputs:
+    """Two sample runs written as bags, and a trajectory from each run's start."""
+
+    a: Path
+    b: Path
+    run_a: SampleRun
+    run_b: SampleRun
+    traj: Path
+    traj_b: Path
+    plan: Trajectory
+
+
 @pytest.fixture
-def inputs(tmp_path: Path) -> dict[str, object]:
+def inputs(tmp_path: Path) -> Inputs:
     run_a = sample_run(iterations=40, features=8, periods=4, seed=1)
     run_b = sample_run(iterations=24, features=8, periods=3, seed=2)
     bag_a = write_sample_bag(tmp_path / "run_30.bag", run_a)
@@ -50,23 +65,15 @@ def inputs(tmp_path: Path) -> dict[str, object]:
     plan = _trajectory(traj, run_a)
     traj_b = tmp_path / "traj_b.csv"
     _trajectory(traj_b, run_b)
-    return {
-        "a": bag_a,
-        "b": bag_b,
-        "run_a": run_a,
-        "run_b": run_b,
-        "traj": traj,
-        "traj_b": traj_b,
-        "plan": plan,
-    }
+    return Inputs(a=bag_a, b=bag_b, run_a=run_a, run_b=run_b, traj=traj, traj_b=traj_b, plan=plan)
 
 
 def test_every_figure_of_two_runs(
-    tmp_path: Path, inputs: dict, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, inputs: Inputs, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "figs"
-    argv = ["figures", str(inputs["a"]), str(inputs["b"]), "-t", str(inputs["traj"])]
-    argv += ["-t", str(inputs["traj_b"])]
+    argv = ["figures", str(inputs.a), str(inputs.b), "-t", str(inputs.traj)]
+    argv += ["-t", str(inputs.traj_b)]
     argv += [
         "--scene",
         str(PAPER),
@@ -88,7 +95,7 @@ def test_every_figure_of_two_runs(
     for path in out.iterdir():
         assert path.read_bytes()[:8] == MAGIC["png"]
     # the summary reports the error to the trajectory's last step, measured independently
-    plan, run_a = inputs["plan"], inputs["run_a"]
+    plan, run_a = inputs.plan, inputs.run_a
     final = np.linalg.norm(run_a.features[-1] - plan.uv[-1].reshape(-1))
     assert f"30 points: 39 iterations, final ||f - f_d|| {final:.3g} px" in stdout
     lo, hi = run_a.joints.min(), run_a.joints.max()
@@ -98,11 +105,11 @@ def test_every_figure_of_two_runs(
 
 
 def test_trajectories_only(
-    tmp_path: Path, inputs: dict, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, inputs: Inputs, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "figs"
     code, _stdout, stderr = _vplan(
-        ["figures", "-t", str(inputs["traj"]), "--out", str(out), "--format", "svg"], capsys
+        ["figures", "-t", str(inputs.traj), "--out", str(out), "--format", "svg"], capsys
     )
     assert code == 0, stderr
     assert [p.name for p in out.iterdir()] == ["traj_planned.svg"]
@@ -110,11 +117,11 @@ def test_trajectories_only(
 
 
 def test_one_run_without_scene_as_pdf(
-    tmp_path: Path, inputs: dict, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, inputs: Inputs, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "figs"
     code, stdout, stderr = _vplan(
-        ["figures", str(inputs["b"]), "--out", str(out), "--format", "pdf"], capsys
+        ["figures", str(inputs.b), "--out", str(out), "--format", "pdf"], capsys
     )
     assert code == 0, stderr
     kinds = [k for k in RUN_KINDS if k != "pose_error"]  # no desired pose without --scene
@@ -122,7 +129,7 @@ def test_one_run_without_scene_as_pdf(
     for path in out.iterdir():
         assert path.read_bytes()[:5] == MAGIC["pdf"]
     # without a trajectory or scene, f_d is the last logged reference
-    run_b = inputs["run_b"]
+    run_b = inputs.run_b
     final = np.linalg.norm(run_b.features[-1] - run_b.references[-1])
     assert f"final ||f - f_d|| {final:.3g} px" in stdout
 
@@ -203,7 +210,7 @@ def _two_trajectories_three_runs(tmp_path: Path) -> list[str]:
 def test_errors_are_one_line_and_leave_nothing(
     tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
-    make,
+    make: Callable[[Path], list[str]],
     code: int,
     message: str,
 ) -> None:
@@ -247,11 +254,11 @@ def test_matplotlib_and_rosbags_are_imported_only_by_the_command() -> None:
 
 
 def test_out_that_is_a_file(
-    tmp_path: Path, inputs: dict, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, inputs: Inputs, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "figs"
     out.write_text("x")
-    code, _, stderr = _vplan(["figures", "-t", str(inputs["traj"]), "--out", str(out)], capsys)
+    code, _, stderr = _vplan(["figures", "-t", str(inputs.traj), "--out", str(out)], capsys)
     assert code == 1
     assert stderr == f"error: {out}: exists and is not a directory\n"
     assert out.read_text() == "x"

@@ -14,7 +14,7 @@ import pytest
 
 from vplan_cli.cli.flags import REMEDY_FLAGS, SETTING_FLAGS, render
 from vplan_cli.cli.main import main
-from vplan_cli.errors import REMEDY_TEXT, InputError, Remedy, StageError
+from vplan_cli.errors import REMEDY_TEXT, InputError, Remedy, StageError, VplanError
 
 PACKAGE = Path(__file__).resolve().parents[2] / "vplan_cli"
 FLAG = re.compile(r"(?<![\w-])--[a-z][a-z-]+")
@@ -61,7 +61,7 @@ def test_every_remedy_is_worded_by_the_library_and_by_the_cli() -> None:
 
 
 def test_the_cli_renders_remedies_and_settings_as_flags() -> None:
-    err = StageError("refinement did not converge", "f.json", remedy=Remedy.linear)
+    err: VplanError = StageError("refinement did not converge", "f.json", remedy=Remedy.linear)
     assert (
         str(err)
         == "f.json: refinement did not converge; reconstruct with refine=False for the linear result"

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, Vplan
+from tests.cli.conftest import PAPER_SCENE, Result, Vplan
 from vplan_cli.io.runlog_reader import read_run_log
 
 
@@ -20,11 +21,12 @@ def plans(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
 
     d = tmp_path_factory.mktemp("plans")
     out: dict[int, Path] = {}
-    for args in (
+    commands: list[Sequence[object]] = [
         ["simulate", PAPER_SCENE, "--out", d],
         ["reconstruct", d / "features.json", "--out", d / "params.json"],
         *[["plan", d / "params.json", "--points", n, "--out", d / f"t{n}.csv"] for n in (0, 60)],
-    ):
+    ]
+    for args in commands:
         with pytest.raises(SystemExit) as exc:
             main([str(a) for a in args])
         assert exc.value.code == 0
@@ -33,7 +35,9 @@ def plans(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
     return out
 
 
-def _clean_failure(res, code: int, source: str, outputs: list[Path], match: str = "") -> None:
+def _clean_failure(
+    res: Result, code: int, source: str, outputs: list[Path], match: str = ""
+) -> None:
     assert res.code == code, (res.code, res.err)
     lines = res.err.strip().splitlines()
     assert len(lines) == 1, res.err
@@ -44,7 +48,7 @@ def _clean_failure(res, code: int, source: str, outputs: list[Path], match: str 
         assert not list(path.parent.glob(f".{path.name}*")), "temporary left behind"
 
 
-def rewrite(src: Path, dst: Path, change) -> Path:
+def rewrite(src: Path, dst: Path, change: Callable[[dict[str, str]], dict[str, str]]) -> Path:
     with src.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     with dst.open("w", newline="") as handle:

@@ -6,12 +6,14 @@ import csv
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, Vplan
+from tests.cli.conftest import PAPER_SCENE, Result, Vplan
 
 ROLES = ("initial", "translated", "rotated", "desired", "rotated2")
 
@@ -23,7 +25,9 @@ def features(tmp_path: Path, vplan: Vplan) -> Path:
     return tmp_path / "sim" / "features.json"
 
 
-def _assert_clean_failure(res, code: int, source: str, output: Path, match: str = "") -> None:
+def _assert_clean_failure(
+    res: Result, code: int, source: str, output: Path, match: str = ""
+) -> None:
     assert res.code == code, (res.code, res.err)
     lines = res.err.strip().splitlines()
     assert len(lines) == 1, res.err
@@ -82,7 +86,11 @@ def test_noise_is_seeded(tmp_path: Path, vplan: Vplan) -> None:
     assert 0.1 < np.std(ua - uc) < 1.5
 
 
-def _features_with(features: Path, tmp_path: Path, edit) -> Path:
+Edit = Callable[[dict[str, Any]], object]
+"""Edits a features file's JSON in place, or returns the whole new text (a str)."""
+
+
+def _features_with(features: Path, tmp_path: Path, edit: Edit) -> Path:
     data = json.loads(features.read_text())
     edited = edit(data)
     path = tmp_path / "bad.json"
@@ -90,22 +98,22 @@ def _features_with(features: Path, tmp_path: Path, edit) -> Path:
     return path
 
 
-def _drop_ids(keep: int):
-    def edit(d: dict) -> None:
+def _drop_ids(keep: int) -> Edit:
+    def edit(d: dict[str, Any]) -> None:
         for img in d["images"].values():
             img["points"] = img["points"][:keep]
 
     return edit
 
 
-def _same_as_initial(role: str):
-    def edit(d: dict) -> None:
+def _same_as_initial(role: str) -> Edit:
+    def edit(d: dict[str, Any]) -> None:
         d["images"][role] = d["images"]["initial"]
 
     return edit
 
 
-BAD_FEATURES = {
+BAD_FEATURES: dict[str, tuple[Edit, str]] = {
     "not json": (lambda d: "{not json", "not valid JSON"),
     "NaN": (
         lambda d: json.dumps(d).replace(str(d["images"]["desired"]["points"][2]["u"]), "NaN", 1),

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tests.cli.conftest import REPO, Vplan
+from tests.images import imread
 from vplan_cli.cli.main import main
 from vplan_cli.io.imagebag import CAMERA_INFO_TOPIC, IMAGE_TOPIC
 
@@ -18,7 +19,7 @@ WORKCELL = REPO / "data" / "scenes" / "workcell.json"
 
 def _tiny_scene() -> dict[str, Any]:
     """The workcell scene at 0.4 of its resolution (512x410), supersample 4: quick renders."""
-    scene = json.loads(WORKCELL.read_text())
+    scene: dict[str, Any] = json.loads(WORKCELL.read_text())
     K = scene["camera"]["K"]
     f = 0.4
     scene["camera"]["K"] = [[K[0][0] * f, 0, K[0][2] * f], [0, K[1][1] * f, K[1][2] * f], [0, 0, 1]]
@@ -75,14 +76,12 @@ def test_a_segment_count_that_differs_from_the_roles_lists_the_segments(
     vplan: Vplan, recording: Path, tmp_path: Path
 ) -> None:
     """Two holds of 1 s (2 Hz) for three roles: exit 1, the segments listed, nothing written."""
-    import cv2
-
     from vplan_cli.io.imagebag import Frame, write_image_bag
 
     sim = recording / "sim"
     frames = [
         Frame(
-            image=cv2.imread(str(sim / f"{role}.png"), cv2.IMREAD_UNCHANGED),
+            image=imread(sim / f"{role}.png"),
             stamp_ns=10**18 + int(0.5e9) * k,
             sensor_size=(512, 410),
         )

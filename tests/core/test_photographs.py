@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from tests.images import imread
 from vplan_cli.core.detection import (
     APRILTAG_REFINE_OFFSET,
     Refinement,
@@ -47,7 +48,7 @@ def _reference() -> dict[str, list[dict[str, object]]]:
 
 @cache
 def _found(name: str) -> tuple[TagQuad, ...]:
-    return tuple(find_tags(cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE)))
+    return tuple(find_tags(imread(PHOTOS / name, cv2.IMREAD_GRAYSCALE)))
 
 
 def _matches() -> list[tuple[dict[str, object], TagQuad | None, float]]:
@@ -112,7 +113,7 @@ def test_failed_refinements_are_flagged_not_silent() -> None:
         assert isinstance(quad.failure, str)
         assert quad.failure
     name = next(n for n in _reference() if any(q.failure for q in _found(n)))
-    det = detect_tags(cv2.imread(str(PHOTOS / name), cv2.IMREAD_GRAYSCALE))
+    det = detect_tags(imread(PHOTOS / name, cv2.IMREAD_GRAYSCALE))
     assert det.unrefined or det.duplicates
 
 
