@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -23,22 +25,22 @@ def _noisy(
 
 
 EXACT_CASES = [
-    ({"model": CUBE[:5]}, "centroid", "5 features, need at least 6"),
-    ({"model": FLAT}, "centroid", "coplanar"),
-    ({"translation": (0.0, 0.0, 0.0)}, "centroid", "translated: "),
-    ({"rotation": (0.0, 0.0, 0.0)}, "paper", "rotated: "),
-    ({"rotation": (0.0, 0.0, np.radians(0.4))}, "paper", "rotated: "),
-    ({"rotation": (0.0, 0.0, 0.0)}, "origin", "rotated: "),
-    ({"rotation2": (0.0, 0.0, np.radians(20))}, "origin", "rotated2: its axis"),
+    ({"model": CUBE[:5]}, Center.centroid, "5 features, need at least 6"),
+    ({"model": FLAT}, Center.centroid, "coplanar"),
+    ({"translation": (0.0, 0.0, 0.0)}, Center.centroid, "translated: "),
+    ({"rotation": (0.0, 0.0, 0.0)}, Center.paper, "rotated: "),
+    ({"rotation": (0.0, 0.0, np.radians(0.4))}, Center.paper, "rotated: "),
+    ({"rotation": (0.0, 0.0, 0.0)}, Center.origin, "rotated: "),
+    ({"rotation2": (0.0, 0.0, np.radians(20))}, Center.origin, "rotated2: its axis"),
 ]
 
 
 @pytest.mark.parametrize(("scene_kwargs", "center", "match"), EXACT_CASES)
 def test_degenerate_learning_images_are_refused(
-    scene_kwargs: dict, center: str, match: str
+    scene_kwargs: dict[str, Any], center: Center, match: str
 ) -> None:
     with pytest.raises(DegenerateGeometryError, match=match):
-        reconstruct(fixed_scene(**scene_kwargs).image_dicts(), center)  # type: ignore[arg-type]
+        reconstruct(fixed_scene(**scene_kwargs).image_dicts(), center)
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -46,7 +48,7 @@ def test_degenerate_learning_images_are_refused(
     ("scene_kwargs", "center", "match"), [EXACT_CASES[i] for i in (0, 2, 3, 5)]
 )
 def test_degenerate_learning_images_are_refused_under_noise(
-    scene_kwargs: dict, center: str, match: str, seed: int
+    scene_kwargs: dict[str, Any], center: Center, match: str, seed: int
 ) -> None:
     """0.1 px noise must not hide a missing translation or rotation (residual-based checks).
 
@@ -55,19 +57,21 @@ def test_degenerate_learning_images_are_refused_under_noise(
     method: measured 17/20, about 10/20 and 9/10 refusals at 0.1 px.
     """
     with pytest.raises(DegenerateGeometryError, match="|".join([match, "depths of mixed sign"])):
-        reconstruct(_noisy(fixed_scene(**scene_kwargs), 0.1, seed), center)  # type: ignore[arg-type]
+        reconstruct(_noisy(fixed_scene(**scene_kwargs), 0.1, seed), center)
 
 
 @pytest.mark.parametrize("seed", range(10))
-@pytest.mark.parametrize("center", ["centroid", "paper", "origin"])
-def test_the_same_scene_without_the_defect_reconstructs_under_noise(center: str, seed: int) -> None:
+@pytest.mark.parametrize("center", [Center.centroid, Center.paper, Center.origin])
+def test_the_same_scene_without_the_defect_reconstructs_under_noise(
+    center: Center, seed: int
+) -> None:
     """The thresholds above must not refuse a sound scene with 0.1 px noise.
 
     The linear method itself (not the checks) breaks down beyond: eq. (24) then gives
     depths of mixed sign or a G01 that is not similar to a rotation in about 7 % (0.2 px)
     and 25 % (0.5 px) of seeds (30 seeds each). ``--refine`` starts from this result.
     """
-    reconstruct(_noisy(fixed_scene(), 0.1, seed), center)  # type: ignore[arg-type]
+    reconstruct(_noisy(fixed_scene(), 0.1, seed), center)
 
 
 def test_a_tiny_but_exact_translation_is_enough() -> None:
@@ -93,14 +97,16 @@ def test_ids_that_differ_between_images_name_the_image_and_ids() -> None:
         reconstruct(images, Center.centroid)
 
 
-@pytest.mark.parametrize(("center", "role"), [("paper", "rotated"), ("origin", "rotated2")])
-def test_a_centre_names_the_image_it_needs(center: str, role: str) -> None:
+@pytest.mark.parametrize(
+    ("center", "role"), [(Center.paper, "rotated"), (Center.origin, "rotated2")]
+)
+def test_a_centre_names_the_image_it_needs(center: Center, role: str) -> None:
     images = fixed_scene().image_dicts()
     del images[role]
     with pytest.raises(
         InputError, match=f"images.{role}: missing; the {center} centre needs it"
     ) as err:
-        reconstruct(images, center)  # type: ignore[arg-type]
+        reconstruct(images, center)
     # the core names no flag: the remedy is structured, the CLI words it as --center
     assert err.value.remedy is Remedy.centroid_center
     assert "--" not in str(err.value)

@@ -10,7 +10,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from vplan_cli.core.detection import detect_tags, diagonal_intersection, refine_by_edges, to_grey
+from vplan_cli.core.detection import (
+    Refinement,
+    detect_tags,
+    diagonal_intersection,
+    refine_by_edges,
+    to_grey,
+)
 from vplan_cli.core.geometry import transform
 from vplan_cli.core.rendering import (
     TagModel,
@@ -138,15 +144,15 @@ def test_edge_refinement_beats_opencv_subpix() -> None:
     image, views = _render(np.array([0.35, 0.25, 0.4]), np.zeros(3))
     truth = {v.id: v.black_corners(1) for v in views}
 
-    def rms(refinement: str) -> float:
-        found = detect_tags(image, refinement)  # type: ignore[arg-type]
+    def rms(refinement: Refinement) -> float:
+        found = detect_tags(image, refinement)
         return float(
             np.sqrt(
                 np.mean([np.sum((found.corners[i] - c) ** 2, axis=1) for i, c in truth.items()])
             )
         )
 
-    assert rms("edges") < 0.5 * rms("subpix")
+    assert rms(Refinement.edges) < 0.5 * rms(Refinement.subpix)
 
 
 def test_refinement_keeps_the_corners_it_cannot_measure() -> None:

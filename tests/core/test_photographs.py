@@ -13,6 +13,7 @@ import json
 import math
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -42,7 +43,7 @@ PHOTOS = Path(__file__).resolve().parents[1] / "data" / "apriltag_photos"
 
 
 @cache
-def _reference() -> dict[str, list[dict[str, object]]]:
+def _reference() -> dict[str, list[dict[str, Any]]]:
     return dict(json.loads((PHOTOS / "reference.json").read_text()))
 
 
@@ -51,9 +52,9 @@ def _found(name: str) -> tuple[TagQuad, ...]:
     return tuple(find_tags(imread(PHOTOS / name, cv2.IMREAD_GRAYSCALE)))
 
 
-def _matches() -> list[tuple[dict[str, object], TagQuad | None, float]]:
+def _matches() -> list[tuple[dict[str, Any], TagQuad | None, float]]:
     """Each reference tag with the detection of its id nearest to it (within 1/4 width)."""
-    rows: list[tuple[dict[str, object], TagQuad | None, float]] = []
+    rows: list[tuple[dict[str, Any], TagQuad | None, float]] = []
     for name, tags in _reference().items():
         found = _found(name)
         used: set[int] = set()
@@ -64,7 +65,7 @@ def _matches() -> list[tuple[dict[str, object], TagQuad | None, float]]:
                 if quad.id != tag["id"] or k in used:
                     continue
                 d = float(np.linalg.norm(diagonal_intersection(quad.corners) - centre))
-                if d < 0.25 * float(tag["width_px"]) and (best is None or d < best[0]):  # type: ignore[arg-type]
+                if d < 0.25 * float(tag["width_px"]) and (best is None or d < best[0]):
                     best = (d, k)
             if best is None:
                 rows.append((tag, None, math.inf))
@@ -88,7 +89,7 @@ def test_the_photographs_and_their_licences_are_there() -> None:
 
 
 def test_recall_of_tags_at_least_20_px_wide() -> None:
-    rows = [(t, q) for t, q, _ in _matches() if float(t["width_px"]) >= 20]  # type: ignore[arg-type]
+    rows = [(t, q) for t, q, _ in _matches() if float(t["width_px"]) >= 20]
     missed = [t for t, q in rows if q is None]
     # The one known miss: dt_rotation_70's 72 px tag turned 70 degrees (OpenCV's quad
     # detection); the other is a 30 px tag in a NASA photograph (measured, see module doc).

@@ -199,6 +199,7 @@ class Slider:
 
 def test_features_behind_the_camera_stop_the_run() -> None:
     square = np.array([[-0.1, -0.1, 1.0], [0.1, -0.1, 1.0], [0.1, 0.1, 1.0], [-0.1, 0.1, 1.0]])
+    # Slider is a duck-typed stand-in for a Manipulator (n, qr, fkine, jacob0), not a subclass
     plant = Plant(robot=Slider(), K=PLANT.K, bTc=np.eye(4), model_points=square)  # type: ignore[arg-type]
     start, _ = plant.project(np.zeros(3))
     goal, _ = plant.project(np.array([0.0, 0.0, -0.5]))  # twice as large: half the depth
@@ -225,7 +226,8 @@ def test_features_behind_the_camera_stop_the_run() -> None:
     ],
 )
 def test_settings_problems(field: str, value: float) -> None:
-    assert [f for f, _ in ServoSettings(**{field: value}).problems()] == [field]  # type: ignore[arg-type]
+    settings = ServoSettings(**{field: value})  # type: ignore[arg-type]  # each field in turn
+    assert [f for f, _ in settings.problems()] == [field]
     assert DEFAULT.problems() == []
 
 
@@ -233,6 +235,7 @@ def test_a_start_behind_the_camera_is_refused() -> None:
     from vplan_cli.errors import DegenerateGeometryError
 
     behind = np.array([[0.0, 0.0, -1.0], [0.1, 0.0, -1.0]])
+    # Slider is a duck-typed stand-in for a Manipulator (n, qr, fkine, jacob0), not a subclass
     plant = Plant(robot=Slider(), K=PLANT.K, bTc=np.eye(4), model_points=behind)  # type: ignore[arg-type]
     with pytest.raises(DegenerateGeometryError, match="behind the camera"):
         servo(plant, np.zeros(3), np.zeros((2, 2, 2)), DEFAULT)

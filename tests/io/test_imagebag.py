@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from vplan_cli.errors import InputError
+from vplan_cli.io.bags import BagStorage
 from vplan_cli.io.imagebag import (
     CAMERA_INFO_TOPIC,
     COMPRESSED_TOPIC,
@@ -39,9 +40,11 @@ def _frames(colour: bool = False, rgb: bool = False, count: int = 4) -> list[Fra
     ]
 
 
-def _bag(tmp_path: Path, storage: str, frames: list[Frame], **kwargs: object) -> Path:
+def _bag(
+    tmp_path: Path, storage: BagStorage, frames: list[Frame], compressed_format: str = "png"
+) -> Path:
     path = tmp_path / ("cam.bag" if storage == "ros1" else "cam")
-    write_image_bag(path, frames, storage, **kwargs)  # type: ignore[arg-type]
+    write_image_bag(path, frames, storage, compressed_format=compressed_format)
     return path
 
 

@@ -23,6 +23,7 @@ def _traj(steps: int, N: int = 2) -> Trajectory:
 
 def _run(name: str, steps: int | None) -> drawing.FigureRun:
     traj = None if steps is None else _traj(steps)
+    # paper_figures picks runs by their trajectories alone: no log is needed (nor read)
     return drawing.FigureRun(name, name, log=None, trajectory=traj)  # type: ignore[arg-type]
 
 

@@ -12,12 +12,18 @@ from tests.cli.conftest import PAPER_SCENE, REPO, Vplan
 from vplan_cli.errors import InputError
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene, learning_motions
-from vplan_cli.sweep.case import case_features, case_scene, run_case
+from vplan_cli.sweep.case import Outcome, case_features, case_scene, run_case
 from vplan_cli.sweep.runner import chunks, load
 from vplan_cli.sweep.spec import SweepSpec
 from vplan_cli.sweep.store import COLUMNS, ResultsStore, format_line, parse_line
 
 WORKCELL = REPO / "data" / "scenes" / "workcell.json"
+
+
+def _number(out: Outcome, key: str) -> float:
+    value = out[key]
+    assert isinstance(value, int | float), (key, value)
+    return float(value)
 
 
 def _parse(spec: dict[str, object]) -> SweepSpec:
@@ -121,10 +127,10 @@ def test_noise_free_plans_are_rigid_and_noisy_ones_are_not(scene_path: Path) -> 
     for c, out in zip(cases, outcomes, strict=True):
         if c.noise_px == 0.0:
             assert out["status"] == "ok", out
-            assert float(out["plan_error_max_px"]) < 1e-6  # type: ignore[arg-type]
+            assert _number(out, "plan_error_max_px") < 1e-6
         elif out["status"] == "ok":
-            assert float(out["plan_error_max_px"]) > 1e-3  # type: ignore[arg-type]
-            assert float(out["plan_error_max_px"]) >= float(out["plan_error_rms_px"])  # type: ignore[arg-type]
+            assert _number(out, "plan_error_max_px") > 1e-3
+            assert _number(out, "plan_error_max_px") >= _number(out, "plan_error_rms_px")
 
 
 def test_learning_axes_rescale_the_scene_motions() -> None:
@@ -221,5 +227,5 @@ def test_a_servo_case_with_an_estimated_jacobian_converges_noise_free() -> None:
     assert out["status"] == "ok", out
     assert out["converged"] is True
     assert out["joints_within_limits"] is True
-    assert float(out["final_position_error_m"]) < 1e-4  # type: ignore[arg-type]
-    assert float(out["plan_error_max_px"]) < 1e-6  # type: ignore[arg-type]
+    assert _number(out, "final_position_error_m") < 1e-4
+    assert _number(out, "plan_error_max_px") < 1e-6
