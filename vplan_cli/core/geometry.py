@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vplan_cli.errors import DegenerateGeometryError
 
@@ -17,7 +18,7 @@ def skew(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def transform(R: ArrayLike, t: ArrayLike) -> np.ndarray:
     """The 4x4 matrix of rotation R and translation t."""
     T = np.eye(4)
     T[:3, :3] = R

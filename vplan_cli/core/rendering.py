@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vplan_cli.core.geometry import invert, transform
 from vplan_cli.core.lens import Lens
@@ -66,7 +67,7 @@ class TagView:
         return apply_homography(self.H, np.array([[a, a], [b, a], [b, b], [a, b]]))
 
 
-def tag_frame(centre: np.ndarray, normal: np.ndarray, up: np.ndarray) -> np.ndarray:
+def tag_frame(centre: ArrayLike, normal: ArrayLike, up: ArrayLike) -> np.ndarray:
     """The tag frame ``eTt`` from its centre, outward normal and up direction.
 
     ``up`` is projected onto the tag plane; ``right = up x normal`` so that the frame
