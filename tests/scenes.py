@@ -47,16 +47,16 @@ class TrueScene:
         return as_point_maps(self.ids, {r: self.images[r] for r in roles})
 
     def camera_points(self, cTe: np.ndarray) -> np.ndarray:
-        return self.model @ cTe[:3, :3].T + cTe[:3, 3]
+        return np.asarray(self.model @ cTe[:3, :3].T + cTe[:3, 3])
 
     @property
     def motion(self) -> np.ndarray:
         """``0T1``: the desired motion in the initial end-effector frame."""
-        return invert(self.cT0) @ self.cT1
+        return np.asarray(invert(self.cT0) @ self.cT1)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.linalg.norm(v)
+    return np.asarray(v / np.linalg.norm(v))
 
 
 def rotvec_strategy(min_deg: float, max_deg: float) -> st.SearchStrategy[np.ndarray]:

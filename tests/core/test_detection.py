@@ -20,6 +20,7 @@ from vplan_cli.core.detection import (
 from vplan_cli.core.geometry import transform
 from vplan_cli.core.rendering import (
     TagModel,
+    TagView,
     apply_homography,
     render_tags,
     sensor_image,
@@ -52,7 +53,7 @@ def _fixture() -> list[TagModel]:
 
 def _render(
     rotvec: np.ndarray, shift: np.ndarray, blur: float = 0.0, noise: float = 0.0, seed: int = 0
-):
+) -> tuple[np.ndarray, list[TagView]]:
     bTe = transform(Rotation.from_rotvec(rotvec).as_matrix(), shift)
     views = tag_views(K, CAMERA, bTe, _fixture())
     image = sensor_image(

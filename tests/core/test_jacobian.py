@@ -85,7 +85,9 @@ def test_whole_chain_against_finite_differences(offset: np.ndarray, s: float) ->
 
 @settings(max_examples=60, deadline=None)
 @given(intrinsics, rotations, vectors, st.integers(1, 12), st.integers(0, 2**32 - 1))
-def test_fast_form_equals_the_literal_product(K_hat, R, t, N, seed) -> None:
+def test_fast_form_equals_the_literal_product(
+    K_hat: np.ndarray, R: np.ndarray, t: np.ndarray, N: int, seed: int
+) -> None:
     """Also with depths unrelated to the pixels: the estimated Jacobian of eq. (46)."""
     rng = np.random.default_rng(seed)
     cTb = np.eye(4)
@@ -110,12 +112,12 @@ def camera_motion_fd(K_: np.ndarray, X: np.ndarray, twist: np.ndarray) -> np.nda
     def moved(s: float) -> np.ndarray:
         return project(K_, X + s * (twist[:3] + np.cross(twist[3:], X)))[0].ravel()
 
-    return (moved(h) - moved(-h)) / (2 * h)
+    return np.asarray((moved(h) - moved(-h)) / (2 * h))
 
 
 @settings(max_examples=40, deadline=None)
 @given(intrinsics, st.integers(0, 2**32 - 1))
-def test_image_jacobian_maps_the_camera_twist(K_, seed) -> None:
+def test_image_jacobian_maps_the_camera_twist(K_: np.ndarray, seed: int) -> None:
     rng = np.random.default_rng(seed)
     X = rng.uniform([-1, -1, 1], [1, 1, 4], (5, 3))
     twist = rng.normal(size=6)
@@ -146,7 +148,9 @@ def test_the_papers_printed_v_rows_are_a_typo() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(rotations, vectors, vectors, vectors, vectors)
-def test_twist_transform_eq36(R, t, V_b, W_b, X_b) -> None:
+def test_twist_transform_eq36(
+    R: np.ndarray, t: np.ndarray, V_b: np.ndarray, W_b: np.ndarray, X_b: np.ndarray
+) -> None:
     """A body point at ``X_b`` moving as ``V_b + Ω_b × X_b`` seen from the camera."""
     cTb = np.eye(4)
     cTb[:3, :3], cTb[:3, 3] = R, t

@@ -18,7 +18,7 @@ from vplan_cli.errors import DegenerateGeometryError
 def _similar_to_rotation(rotvec: np.ndarray, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     M = rng.normal(size=(3, 3)) + 3 * np.eye(3)
-    return M @ rotation_matrix(rotvec) @ np.linalg.inv(M)
+    return np.asarray(M @ rotation_matrix(rotvec) @ np.linalg.inv(M))
 
 
 @settings(max_examples=25, deadline=None)

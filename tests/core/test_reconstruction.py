@@ -79,7 +79,7 @@ def test_G0r_and_g0_on_the_axis_line_eq_22_23(scene: TrueScene) -> None:
     offset = rec.g0 * scale - truth["g0"]
     axis = truth["axis_r"] / np.linalg.norm(truth["axis_r"])
     np.testing.assert_allclose(
-        offset - (offset @ axis) * axis, 0, atol=1e-7 * np.linalg.norm(truth["g0"])
+        offset - (offset @ axis) * axis, 0, atol=1e-7 * float(np.linalg.norm(truth["g0"]))
     )
     assert abs(rec.g0 @ axis) < 1e-7 * np.linalg.norm(rec.g0), (
         "kappa = 0 is the point nearest the origin"
@@ -94,7 +94,7 @@ def test_origin_recovered_exactly_with_rotated2(scene: TrueScene) -> None:
     scale = truth["z0"].mean()
     np.testing.assert_allclose(rec.g0 * scale, truth["g0"], rtol=1e-7)
     np.testing.assert_allclose(
-        rec.g01 * scale, truth["g01"], atol=1e-7 * np.linalg.norm(truth["g0"])
+        rec.g01 * scale, truth["g01"], atol=1e-7 * float(np.linalg.norm(truth["g0"]))
     )
 
 

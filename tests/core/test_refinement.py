@@ -13,7 +13,12 @@ from scipy.stats import chi2
 from tests.scenes import TrueScene, paper_scene, realistic_scene, true_centre, true_scenes
 from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import Center, reconstruct, required_roles
+from vplan_cli.core.reconstruction import (
+    Center,
+    ProjectiveReconstruction,
+    reconstruct,
+    required_roles,
+)
 from vplan_cli.core.refinement import (
     RefinementReport,
     _Problem,
@@ -48,7 +53,7 @@ def planned(
     center: Center,
     sigmas: np.ndarray,
     refine: bool,
-):
+) -> tuple[ProjectiveReconstruction, RefinementReport | None, np.ndarray]:
     """Reconstruct (and refine), then plan."""
     rec = reconstruct(rec_images, center)
     report = None
@@ -81,6 +86,7 @@ def test_noise_free_paper_scene_stays_exact(center: Center) -> None:
     assert report is not None
     assert report.final_rms_px < 1e-8
     assert report.status > 0
+    assert report.intrinsics is not None
     np.testing.assert_allclose(report.intrinsics, scene.K, atol=1e-6)
     np.testing.assert_allclose(rec.initial_depths, linear.initial_depths, rtol=1e-9)
     np.testing.assert_allclose(rec.desired_depths, linear.desired_depths, rtol=1e-9)
@@ -109,6 +115,7 @@ def test_noise_free_random_scenes_plan_is_the_true_rigid_motion(
     assert report is not None
     span = np.ptp(scene.images["initial"], axis=0).max()
     np.testing.assert_allclose(uv, true_plan(scene, center, sigmas), atol=1e-6 * max(span, 1.0))
+    assert report.intrinsics is not None
     np.testing.assert_allclose(report.intrinsics, scene.K, rtol=1e-6, atol=1e-6 * scene.K[0, 0])
 
 
@@ -218,7 +225,7 @@ def test_noisy_refinement_reaches_the_noise_level(center: Center, roles: int) ->
 
 def test_noisy_refined_plan_is_nearer_the_rigid_motion_than_the_linear() -> None:
     scene, sigmas = realistic_scene(), sigmas_for(20)
-    errors = {False: [], True: []}
+    errors: dict[bool, list[float]] = {False: [], True: []}
     for seed in range(6):
         images = noisy(scene, 0.5, seed)
         truth = true_plan(scene, Center.origin, sigmas)

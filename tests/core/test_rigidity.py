@@ -32,7 +32,7 @@ def _scene(seed: int, n: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def _project(K: np.ndarray, model: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
     w = (np.einsum("bij,nj->bni", R, model) + t[:, None]) @ K.T
-    return w[..., :2] / w[..., 2:]
+    return np.asarray(w[..., :2] / w[..., 2:])
 
 
 @SETTINGS
@@ -74,7 +74,7 @@ def test_noisy_waypoints_reach_their_least_squares_minimum(seed: int, relative: 
 
         def residual(p: np.ndarray, b: int = b) -> np.ndarray:
             Rm = Rotation.from_rotvec(p[:3]).as_matrix()
-            return (_project(K, model, Rm[None], p[None, 3:])[0] - uv[b]).ravel()
+            return np.asarray(_project(K, model, Rm[None], p[None, 3:])[0] - uv[b]).ravel()
 
         start = np.r_[Rotation.from_matrix(fit.cTe[b, :3, :3]).as_rotvec(), fit.cTe[b, :3, 3]]
         sol = least_squares(residual, start, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15)

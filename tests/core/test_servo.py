@@ -44,7 +44,17 @@ def planned(points: int) -> tuple[np.ndarray, np.ndarray]:
         for r, uv in images.items()
     }
     prm = Params.of(reconstruct(dicts, Center.centroid))
-    plan = plan_image_trajectory(sigmas=sigmas_for(points), **prm.arrays())
+    a = prm.arrays()
+    plan = plan_image_trajectory(
+        a["G01"],
+        a["g0"],
+        a["g01"],
+        a["initial_points"],
+        a["initial_depths"],
+        sigmas_for(points),
+        normalisation=a["normalisation"],
+        desired_points=a["desired_points"],
+    )
     return plan[..., :2], plan[..., 2]
 
 

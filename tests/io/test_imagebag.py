@@ -53,7 +53,9 @@ SPECS = {"initial": FrameSpec.parse("2"), "desired": FrameSpec.parse("@0.8")}
 
 @pytest.mark.parametrize("storage", ["ros1", "mcap", "sqlite3"])
 @pytest.mark.parametrize("topic", [IMAGE_TOPIC, COMPRESSED_TOPIC])
-def test_frames_come_back_exactly_with_their_roi(tmp_path: Path, storage: str, topic: str) -> None:
+def test_frames_come_back_exactly_with_their_roi(
+    tmp_path: Path, storage: BagStorage, topic: str
+) -> None:
     frames = _frames()
     path = _bag(tmp_path, storage, frames)
     calls: list[tuple[int, int]] = []
@@ -67,6 +69,7 @@ def test_frames_come_back_exactly_with_their_roi(tmp_path: Path, storage: str, t
     assert got.encoding == ("png" if "compressed" in topic else "mono8")
     assert got.roi_offset == (102, 44)
     assert got.camera is not None
+    assert got.camera.K is not None
     assert np.allclose(got.camera.K, K)
     assert (got.camera.width, got.camera.height) == (640, 480)
     assert got.stamp_ns == START + 10**9
@@ -87,7 +90,7 @@ def test_time_specs_pick_the_nearest_message(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("storage", ["ros1", "mcap"])
-def test_colour_encodings_and_jpeg_decode_to_bgr(tmp_path: Path, storage: str) -> None:
+def test_colour_encodings_and_jpeg_decode_to_bgr(tmp_path: Path, storage: BagStorage) -> None:
     frames = _frames(colour=True, rgb=True)
     path = _bag(tmp_path, storage, frames, compressed_format="jpeg")
     raw = read_bag_frames(path, IMAGE_TOPIC, {"initial": FrameSpec.parse("1")}).frames["initial"]

@@ -79,7 +79,7 @@ def test_mcap_library_reads_the_file(tmp_path: Path) -> None:
         channels = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert channels == {t: m for t, m in TOPICS.items()}
         assert all(c.message_encoding == "cdr" for c in summary.channels.values())
-        counts = {}
+        counts: dict[str, int] = {}
         for _, channel, message in reader.iter_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             assert message.log_time % 10_000_000 == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.io.runlog_samples import (
+    SampleRun,
     array_msg,
     run_messages,
     sample_run,
@@ -19,10 +21,10 @@ from tests.io.runlog_samples import (
     write_sample_bag,
 )
 from vplan_cli.errors import InputError
-from vplan_cli.io.runlog_reader import RUN_TOPICS, read_run_log
+from vplan_cli.io.runlog_reader import RUN_TOPICS, RunLog, read_run_log
 
 
-def _assert_equal(log, run, path: Path) -> None:
+def _assert_equal(log: RunLog, run: SampleRun, path: Path) -> None:
     assert log.source == path
     assert log.start_ns == int(run.stamps[0])
     assert log.joint_names == ("q1", "q2", "q3", "q4", "q5", "q6")
@@ -207,7 +209,9 @@ def _truncated(path: Path) -> None:
 
 @pytest.mark.parametrize("suffix", [".bag", ".mcap"])
 @pytest.mark.parametrize("make", [_garbage, _empty, _truncated])
-def test_unreadable_bag_is_one_input_error(tmp_path: Path, suffix: str, make) -> None:
+def test_unreadable_bag_is_one_input_error(
+    tmp_path: Path, suffix: str, make: Callable[[Path], None]
+) -> None:
     path = tmp_path / f"run{suffix}"
     make(path)
     with pytest.raises(InputError, match="cannot read bag: ") as info:
@@ -224,7 +228,7 @@ def test_unreadable_bag_is_one_input_error(tmp_path: Path, suffix: str, make) ->
         (lambda p: p.write_text("a,b\n"), "not a bag: expected a ROS1 \\*.bag"),
     ],
 )
-def test_not_a_bag(tmp_path: Path, make, message: str) -> None:
+def test_not_a_bag(tmp_path: Path, make: Callable[[Path], object], message: str) -> None:
     path = tmp_path / "run.csv"
     make(path)
     with pytest.raises(InputError, match=message) as info:

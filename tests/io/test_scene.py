@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -14,7 +16,7 @@ from vplan_cli.io.scene import Scene
 PAPER = Path(__file__).resolve().parents[2] / "data" / "scenes" / "paper.json"
 
 
-def _edited(tmp_path: Path, edit) -> Path:
+def _edited(tmp_path: Path, edit: Callable[[dict[str, Any]], object]) -> Path:
     data = json.loads(PAPER.read_text())
     edit(data)
     path = tmp_path / "scene.json"
@@ -51,7 +53,9 @@ def test_paper_scene_matches_the_paper() -> None:
         (lambda d: d.pop("camera"), "camera"),
     ],
 )
-def test_bad_scene_fields_are_named(tmp_path: Path, edit, match: str) -> None:
+def test_bad_scene_fields_are_named(
+    tmp_path: Path, edit: Callable[[dict[str, Any]], object], match: str
+) -> None:
     path = _edited(tmp_path, edit)
     with pytest.raises(InputError, match=match) as info:
         read_model(path, Scene)

@@ -7,18 +7,29 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.container import BarContainer
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.scale import SymmetricalLogTransform
+from mpl_toolkits.mplot3d.art3d import Line3D
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.plots import figures as fg
 
 
-def _line(fig, gid: str):
+def _line(fig: Figure, gid: str) -> Line2D:
     found = [ln for ax in fig.axes for ln in ax.get_lines() if ln.get_gid() == gid]
     assert len(found) == 1, f"{gid}: {len(found)} lines"
     return found[0]
 
 
-def _xy(fig, gid: str) -> tuple[np.ndarray, np.ndarray]:
+def _xyz(fig: Figure, gid: str) -> np.ndarray:
+    line = _line(fig, gid)
+    assert isinstance(line, Line3D), f"{gid}: not a 3D line"
+    return np.column_stack(line.get_data_3d())
+
+
+def _xy(fig: Figure, gid: str) -> tuple[np.ndarray, np.ndarray]:
     line = _line(fig, gid)
     return np.asarray(line.get_xdata(), dtype=float), np.asarray(line.get_ydata(), dtype=float)
 
@@ -72,7 +83,9 @@ def test_joint_trajectories_and_limits(rng: np.random.Generator) -> None:
         np.testing.assert_array_equal(y, q[:, j])
     assert _xy(fig, "limit-lower")[1].tolist() == [-np.pi, -np.pi]
     assert _xy(fig, "limit-upper")[1].tolist() == [np.pi, np.pi]
-    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    legend_box = fig.axes[0].get_legend()
+    assert legend_box is not None
+    legend = [t.get_text() for t in legend_box.get_texts()]
     assert "limits (-π, π)" in legend
 
 
@@ -82,7 +95,9 @@ def test_joints_far_past_their_limits_get_a_symlog_axis() -> None:
     fig = fg.joint_trajectory_figure(np.arange(2), q, ["a", "b"], limits, "run")
     ax = fig.axes[0]
     assert ax.get_yscale() == "symlog"
-    assert ax.yaxis.get_transform().linthresh == pytest.approx(np.pi)
+    scale = ax.yaxis.get_transform()
+    assert isinstance(scale, SymmetricalLogTransform)
+    assert scale.linthresh == pytest.approx(np.pi)
     np.testing.assert_array_equal(_xy(fig, "joint-1")[1], q[:, 0])  # the data are unchanged
     fig = fg.joint_trajectory_figure(np.arange(2), q / 1000, ["a", "b"], limits, "run")
     assert fig.axes[0].get_yscale() == "linear"
@@ -146,10 +161,9 @@ def test_end_effector_path(rng: np.random.Generator) -> None:
     p = rng.normal(size=(25, 3))
     desired = np.array([0.39, -0.71, 0.06])
     fig = fg.end_effector_path_figure(p, desired, "run")
-    path = np.column_stack(_line(fig, "path").get_data_3d())
-    np.testing.assert_array_equal(path, p)
-    np.testing.assert_array_equal(np.column_stack(_line(fig, "desired").get_data_3d())[0], desired)
-    np.testing.assert_array_equal(np.column_stack(_line(fig, "end").get_data_3d())[0], p[-1])
+    np.testing.assert_array_equal(_xyz(fig, "path"), p)
+    np.testing.assert_array_equal(_xyz(fig, "desired")[0], desired)
+    np.testing.assert_array_equal(_xyz(fig, "end")[0], p[-1])
     assert fig.axes[0].name == "3d"
 
 
@@ -163,6 +177,7 @@ def test_joint_range_comparison(rng: np.random.Generator) -> None:
     ax = fig.axes[0]
     assert len(ax.containers) == 3
     for r, bars in enumerate(ax.containers):
+        assert isinstance(bars, BarContainer)
         assert bars.get_label() == ["0", "30", "60"][r]
         bottoms = np.array([b.get_y() for b in bars.patches])
         tops = np.array([b.get_y() + b.get_height() for b in bars.patches])

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from matplotlib.patches import Rectangle
 
 from vplan_cli.errors import StageError
 from vplan_cli.plots.inview import kept_in_view_figure, save
@@ -24,7 +25,7 @@ def test_the_figure_draws_the_image_and_every_path(tmp_path: Path) -> None:
     default, kept, run = _paths()
     fig = kept_in_view_figure(default, kept, 1280, 1024, 20.0, run)
     ax = fig.axes[0]
-    rects = [p for p in ax.patches if type(p).__name__ == "Rectangle"]
+    rects = [p for p in ax.patches if type(p) is Rectangle]
     assert [(r.get_width(), r.get_height()) for r in rects] == [(1279, 1023), (1239, 983)]
     assert len(ax.lines) == 3 * kept.shape[1]
     labels = ax.get_legend_handles_labels()[1]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, REPO
+from tests.cli.conftest import PAPER_SCENE, REPO, Vplan
 from vplan_cli.errors import InputError
 from vplan_cli.io.files import read_model
 from vplan_cli.io.scene import Scene
@@ -62,7 +62,7 @@ def _table(path: Path) -> list[dict[str, str]]:
 
 
 def test_local_and_scheduler_paths_give_the_same_table(
-    tmp_path: Path, scheduler: str, vplan
+    tmp_path: Path, scheduler: str, vplan: Vplan
 ) -> None:
     spec = _write(
         tmp_path / "spec.json",

@@ -12,10 +12,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from vplan_cli.errors import DegenerateGeometryError
+
+if TYPE_CHECKING:
+    import cv2  # annotations only: OpenCV is imported where a detector is made
 
 
 class Refinement(StrEnum):
@@ -156,7 +160,7 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
     return np.asarray(p[:2] / p[2])
 
 
-def _aruco_detector(refinement: Refinement, settings: DetectorSettings) -> object:
+def _aruco_detector(refinement: Refinement, settings: DetectorSettings) -> cv2.aruco.ArucoDetector:
     import cv2
 
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
@@ -203,7 +207,7 @@ def find_tags(
         The tags in the order the detector reports them.
     """
     detector = _aruco_detector(refinement, settings)
-    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(grey))  # type: ignore[attr-defined]
+    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(grey))
     if ids is None:
         return []
     tags = []
