@@ -17,8 +17,9 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-## The test suite (CI runs exactly this).
-test: $(STAMP)
+## The test suite (CI runs exactly this): ruff (lint and format), mypy --strict, then the tests.
+## The dev tools are pinned to exact versions in pyproject.toml: a new release cannot turn CI red.
+test: lint typecheck
 	$(PY) -m pytest -q -n 2
 
 ## The main job on the shipped paper scene: simulate -> reconstruct -> plan -> servo, and a report.
@@ -126,9 +127,13 @@ demo-inview: $(STAMP)
 schemas: $(STAMP)
 	$(PY) -m vplan_cli.io.schemas schemas
 
-lint: $(STAMP)
-	$(VENV)/bin/ruff check vplan_cli tests benchmarks
+LINTED := vplan_cli tests benchmarks data
 
+lint: $(STAMP)
+	$(VENV)/bin/ruff check $(LINTED)
+	$(VENV)/bin/ruff format --check $(LINTED)
+
+## mypy --strict over vplan_cli and tests (pyproject.toml [tool.mypy]).
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
 
