@@ -131,7 +131,9 @@ def test_servo_options_out_of_their_bounds(chain: Path, vplan) -> None:  # type:
 
 def test_usage_texts(vplan) -> None:  # type: ignore[no-untyped-def]
     res = vplan()
-    assert res.code == 0 and "error" not in res.err and "Usage: vplan" in res.out
+    assert res.code == 0
+    assert "error" not in res.err
+    assert "Usage: vplan" in res.out
     for command, arg in [
         ("simulate", "{SCENE}"),
         ("reconstruct", "{FEATURES}"),

@@ -40,7 +40,8 @@ def test_known_and_estimated_lens_plan_the_same_real_pixels(  # type: ignore[no-
 ) -> None:
     assert vplan("simulate", lens_scene_file, "--out", tmp_path / "a").code == 0
     feats = json.loads((tmp_path / "a" / "features.json").read_text())
-    assert feats["camera"]["distortion_model"] == "plumb_bob" and feats["camera"]["D"] == D
+    assert feats["camera"]["distortion_model"] == "plumb_bob"
+    assert feats["camera"]["D"] == D
     res = vplan("simulate", lens_scene_file, "--out", tmp_path / "b", "--omit-lens")
     assert res.code == 0, res.err
     assert "camera" not in json.loads((tmp_path / "b" / "features.json").read_text())
@@ -54,7 +55,8 @@ def test_known_and_estimated_lens_plan_the_same_real_pixels(  # type: ignore[no-
         json.loads((tmp_path / "a.params.json").read_text()),
         json.loads((tmp_path / "b.params.json").read_text()),
     )
-    assert known["lens_source"] == "features" and estimated["lens_source"] == "estimated"
+    assert known["lens_source"] == "features"
+    assert estimated["lens_source"] == "estimated"
     np.testing.assert_allclose(estimated["refinement"]["distortion"], D[:2], atol=1e-7)
     assert len(estimated["refinement"]["distortion_std"]) == 2
     a, b = _uv(tmp_path / "a.csv"), _uv(tmp_path / "b.csv")
@@ -92,7 +94,8 @@ def test_distortion_needs_refine_and_no_camera(  # type: ignore[no-untyped-def]
     assert res.err.startswith("error: --distortion: the lens terms are estimated by the refinement")
     assert res.err.rstrip().endswith("--refine")
     res = vplan("reconstruct", feats, "--out", out, "--refine", "--distortion", "k1")
-    assert res.code == 2 and "gives the lens" in res.err
+    assert res.code == 2
+    assert "gives the lens" in res.err
     assert not out.exists()
 
 
@@ -104,7 +107,9 @@ def test_a_bad_camera_key_is_one_error_line(tmp_path: Path, vplan) -> None:  # t
     images = {"initial": pts, "translated": pts, "desired": pts}
     feats.write_text(json.dumps({"images": images, "camera": camera}))
     res = vplan("reconstruct", feats, "--out", tmp_path / "p.json")
-    assert res.code == 1 and res.err.count("\n") == 1 and "equidistant has 4" in res.err
+    assert res.code == 1
+    assert res.err.count("\n") == 1
+    assert "equidistant has 4" in res.err
 
 
 class _Record:

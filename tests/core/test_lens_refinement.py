@@ -49,7 +49,8 @@ def test_noisy_terms_lie_within_their_standard_deviations() -> None:
         D = np.array([-0.25, 0.01, 0.0, 0.0, 0.0])
         scene = lens_scene(np.random.default_rng([seed, 7]), D, noise_px=0.5)
         _, report, _ = _estimate(scene)
-        assert report.distortion is not None and report.distortion_std is not None
+        assert report.distortion is not None
+        assert report.distortion_std is not None
         assert np.all(report.distortion_std > 0)
         z = np.abs(report.distortion - D[:2]) / report.distortion_std
         inside += int(np.sum(z < 3))
@@ -92,7 +93,8 @@ def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() 
         )
     )
     params = reconstruct_stage(features, "centroid", refine=True, distortion="k1k2")  # type: ignore[arg-type]
-    assert params.refinement is not None and params.refinement.distortion is not None
+    assert params.refinement is not None
+    assert params.refinement.distortion is not None
     np.testing.assert_allclose(params.refinement.distortion, D[:2], atol=1e-7)
     traj = plan(params, 9)
     assert np.abs(traj.uv - scene.rigid_path(sigmas_for(9))).max() < 1e-6

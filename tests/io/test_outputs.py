@@ -203,7 +203,9 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path: Path) -> None
     other = tmp_path / ".t.csv.unrelated"
     other.write_text("not ours")
     remove_stale_temporaries(dest)
-    assert not stale.exists() and live.exists() and other.exists()
+    assert not stale.exists()
+    assert live.exists()
+    assert other.exists()
     lost = tmp_path / "u.csv"
     backup = tmp_path / f".u.csv{TMP_MARK}{dead}-abcd0123.old"
     backup.write_text("old u")
