@@ -27,6 +27,7 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _received: int | None = None
 _raised = False
 _depth = 0
+_hook: Any = None  # the sys.unraisablehook that install() put in place
 
 
 def received() -> int | None:
@@ -62,15 +63,14 @@ def _unraisable(hook: Any) -> Any:
 
 def install() -> dict[int, Any]:
     """Handle SIGINT and SIGTERM as described above (main thread only); the old handlers."""
-    global _received, _raised
+    global _received, _raised, _hook
     if threading.current_thread() is not threading.main_thread():
         return {}
     _received, _raised = None, False
     old: dict[int, Any] = {sig: signal.signal(sig, _handler) for sig in SIGNALS}
-    if not getattr(sys.unraisablehook, "_vplan", False):
-        hook = _unraisable(sys.unraisablehook)
-        hook._vplan = True
-        sys.unraisablehook = hook
+    if sys.unraisablehook is not _hook:
+        _hook = _unraisable(sys.unraisablehook)
+        sys.unraisablehook = _hook
     return old
 
 

@@ -88,12 +88,14 @@ def run(*args: object) -> tuple[int, str]:
 
 def check(code: int, err: str, output: Path) -> None:
     assert code in (0, 1, 2), (code, err)
-    assert "Traceback" not in err and "internal error" not in err, err
+    assert "Traceback" not in err, err
+    assert "internal error" not in err, err
     if code == 0:
         assert output.exists(), err
     else:
         lines = [line for line in err.splitlines() if not line.startswith("warning: ")]
-        assert len(lines) == 1 and lines[0].startswith("error: "), err
+        assert len(lines) == 1, err
+        assert lines[0].startswith("error: "), err
         assert not output.exists(), err
     assert temporaries(output.parent) == [], err
 

@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from tests.cli.conftest import PAPER_SCENE
 from tests.io.test_outputs import temporaries
 from vplan_cli.cli.main import main
@@ -30,10 +32,9 @@ def _handles_signals(pid: int) -> bool:
 
 
 def _vplan(*args: object) -> None:
-    try:
+    with pytest.raises(SystemExit) as exc:  # main() always ends in sys.exit
         main([str(a) for a in args])
-    except SystemExit as exc:
-        assert exc.code == 0
+    assert exc.value.code == 0
 
 
 def test_signals_at_random_moments_leave_the_old_files(tmp_path: Path) -> None:

@@ -32,7 +32,8 @@ def tiny_scene() -> dict[str, Any]:
 
 def one_line(res: Result, code: int, *fragments: str) -> None:
     assert res.code == code, (res.code, res.err)
-    assert res.err.count("\n") == 1 and res.err.startswith("error: "), res.err
+    assert res.err.count("\n") == 1, res.err
+    assert res.err.startswith("error: "), res.err
     assert "Traceback" not in res.err
     assert TMP not in res.err
     for fragment in fragments:

@@ -114,10 +114,13 @@ def test_six_features_and_one_rotation_give_the_right_plan_or_a_refusal() -> Non
     features = Features(
         images=Images(**{r: ImageFeatures.from_arrays(scene.ids, uv) for r, uv in images.items()})
     )
+    refusal: DegenerateGeometryError | None = None
     try:
         params = reconstruct_stage(features, "centroid", refine=True, distortion="k1k2")  # type: ignore[arg-type]
     except DegenerateGeometryError as err:
-        assert "do not determine the lens" in err.message
+        refusal = err
+    if refusal is not None:
+        assert "do not determine the lens" in refusal.message
         return
     traj = plan(params, 9)
     assert np.abs(traj.uv - scene.rigid_path(sigmas_for(9))).max() < 1e-6

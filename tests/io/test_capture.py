@@ -135,11 +135,15 @@ def test_capture_writer_keeps_an_earlier_capture_until_it_commits(
             raise PermissionError(13, "Permission denied")
         real(src, dst)  # type: ignore[arg-type]
 
+    def capture_again() -> None:
+        with CaptureWriter(tmp_path) as writer:
+            for role in ("initial", "translated", "desired"):
+                writer.add(f"{role}.png", encode_png(np.full((6, 8), 9, np.uint8)))
+            writer.commit(_capture())
+
     monkeypatch.setattr(os, "rename", failing)
-    with pytest.raises(StageError, match="Permission denied"), CaptureWriter(tmp_path) as writer:
-        for role in ("initial", "translated", "desired"):
-            writer.add(f"{role}.png", encode_png(np.full((6, 8), 9, np.uint8)))
-        writer.commit(_capture())
+    with pytest.raises(StageError, match="Permission denied"):
+        capture_again()
     monkeypatch.undo()
     assert snapshot(tmp_path) == before  # the earlier images are whole, none deleted
     assert temporaries(tmp_path) == []

@@ -93,14 +93,17 @@ def test_a_failure_at_every_step_leaves_the_old_files(
         before = snapshot(root)
         counter = [0]
         monkeypatch.setattr(os, call, _failing(real, fail_at, counter))
+        failure: StageError | PermissionError | None = None
         try:
             with _transaction(root) as outs:
                 _write_all(outs, root)
                 outs.commit()
         except (StageError, PermissionError) as err:  # the commit's, or the writer's own
-            assert "Permission denied" in str(err)
-            if isinstance(err, StageError):
-                assert TMP_MARK not in str(err)  # never a temporary's name in a message
+            failure = err
+        if failure is not None:
+            assert "Permission denied" in str(failure)
+            if isinstance(failure, StageError):
+                assert TMP_MARK not in str(failure)  # never a temporary's name in a message
             monkeypatch.setattr(os, call, real)
             assert snapshot(root) == before, f"{call} #{fail_at}"
         else:
@@ -114,10 +117,15 @@ def test_a_failure_at_every_step_leaves_the_old_files(
 def test_an_exception_while_writing_leaves_nothing(tmp_path: Path) -> None:
     _old_state(tmp_path)
     before = snapshot(tmp_path)
-    with pytest.raises(RuntimeError), _transaction(tmp_path) as outs:
-        outs.write_text(tmp_path / "a.json", "new a")
-        msg = "the writer failed"
-        raise RuntimeError(msg)
+
+    def fail_while_writing() -> None:
+        with _transaction(tmp_path) as outs:
+            outs.write_text(tmp_path / "a.json", "new a")
+            msg = "the writer failed"
+            raise RuntimeError(msg)
+
+    with pytest.raises(RuntimeError, match="the writer failed"):
+        fail_while_writing()
     assert snapshot(tmp_path) == before
     assert not (tmp_path / "new").exists()  # the directories it made are gone too
 
@@ -125,17 +133,27 @@ def test_an_exception_while_writing_leaves_nothing(tmp_path: Path) -> None:
 def test_a_signal_before_the_commit_commits_nothing(tmp_path: Path) -> None:
     _old_state(tmp_path)
     before = snapshot(tmp_path)
-    interrupts.install()
-    try:
-        with pytest.raises(KeyboardInterrupt), _transaction(tmp_path) as outs:
+
+    def signal_while_writing() -> None:
+        with _transaction(tmp_path) as outs:
             _write_all(outs, tmp_path)
             os.kill(os.getpid(), signal.SIGTERM)  # raises here, in the handler
+
+    def commit_after_a_swallowed_signal() -> None:
+        with _transaction(tmp_path) as outs:
+            _write_all(outs, tmp_path)
+            # a signal swallowed by a finaliser: recorded, never raised (no public setter)
+            interrupts._received = signal.SIGINT  # noqa: SLF001
+            outs.commit()
+
+    interrupts.install()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            signal_while_writing()
         assert interrupts.exit_code() == 143
         interrupts.reset()
-        with pytest.raises(KeyboardInterrupt), _transaction(tmp_path) as outs:
-            _write_all(outs, tmp_path)
-            interrupts._received = signal.SIGINT  # a signal swallowed by a finaliser
-            outs.commit()
+        with pytest.raises(KeyboardInterrupt):
+            commit_after_a_swallowed_signal()
     finally:
         interrupts.reset()
     assert snapshot(tmp_path) == before
