@@ -63,7 +63,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _rot(rng: np.random.Generator, deg_lo: float, deg_hi: float) -> np.ndarray:
-    return _unit(rng.normal(size=3)) * np.radians(rng.uniform(deg_lo, deg_hi))
+    return np.asarray(_unit(rng.normal(size=3)) * np.radians(rng.uniform(deg_lo, deg_hi)))
 
 
 def lens_scene(
@@ -92,8 +92,8 @@ def lens_scene(
     for _ in range(10000):
         n = n_features
         size = rng.uniform(0.3, 0.6)
-        model = rng.uniform(-size / 2, size / 2, (n, 3))
-        spread = np.linalg.svd(model - model.mean(0), compute_uv=False)
+        points = rng.uniform(-size / 2, size / 2, (n, 3))
+        spread = np.linalg.svd(points - points.mean(0), compute_uv=False)
         if spread[-1] < 0.15 * spread[0]:
             continue
         z0 = rng.uniform(0.8, 1.4)
@@ -114,7 +114,7 @@ def lens_scene(
         ok = True
         radii = []
         for cTe in poses.values():
-            X = model @ cTe[:3, :3].T + cTe[:3, 3]
+            X = points @ cTe[:3, :3].T + cTe[:3, 3]
             if X[:, 2].min() < 0.3:
                 ok = False
                 break
@@ -123,17 +123,17 @@ def lens_scene(
             continue
         if np.ptp(np.concatenate(radii)) < min_span * MAX_RADIUS:
             continue
-        scene = LensScene(K, lens, cT0, cT1, model, motions, {})
+        scene = LensScene(K, lens, cT0, cT1, points, motions, {})
         path = scene.rigid_path(np.linspace(0, 1, 11), pinhole(K))
         x = (path - K[:2, 2]) / np.diag(K)[:2]
         if np.hypot(x[..., 0], x[..., 1]).max() > MAX_RADIUS:
             continue
         images = {}
         for role, cTe in poses.items():
-            X = model @ cTe[:3, :3].T + cTe[:3, 3]
+            X = points @ cTe[:3, :3].T + cTe[:3, 3]
             uv = lens.distort(X[:, :2] / X[:, 2:] @ K[:2, :2].T + K[:2, 2])
             images[role] = uv + rng.normal(0.0, noise_px, uv.shape) if noise_px > 0 else uv
-        return LensScene(K, lens, cT0, cT1, model, motions, images)
+        return LensScene(K, lens, cT0, cT1, points, motions, images)
     msg = "no scene found"
     raise RuntimeError(msg)
 

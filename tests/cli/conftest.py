@@ -42,7 +42,7 @@ def vplan(capsys: pytest.CaptureFixture[str]) -> Vplan:
 
 
 @pytest.fixture
-def chain(tmp_path: Path, vplan) -> Path:  # type: ignore[no-untyped-def]
+def chain(tmp_path: Path, vplan: Vplan) -> Path:
     """features.json, p.json (params) and t.csv (3 points) of the paper scene in tmp_path."""
     assert vplan("simulate", PAPER_SCENE, "--out", tmp_path).code == 0
     assert vplan("reconstruct", tmp_path / "features.json", "--out", tmp_path / "p.json").code == 0

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE
+from tests.cli.conftest import PAPER_SCENE, Vplan
 from tests.cli.test_nothing_lost import one_line
 from tests.io.test_outputs import snapshot
 
@@ -37,14 +37,16 @@ SCENE_CASES = [
 
 
 @pytest.mark.parametrize(("path", "value", "fragment"), SCENE_CASES)
-def test_absurd_scene_numbers(tmp_path: Path, vplan, path: str, value: Any, fragment: str) -> None:  # type: ignore[no-untyped-def]
+def test_absurd_scene_numbers(
+    tmp_path: Path, vplan: Vplan, path: str, value: Any, fragment: str
+) -> None:
     scene = tmp_path / "scene.json"
     scene.write_text(json.dumps(_set(SCENE, path, value)))
     one_line(vplan("simulate", scene, "--out", tmp_path / "o"), 1, fragment)
     assert not (tmp_path / "o").exists()
 
 
-def test_blur_and_options_of_simulate(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_blur_and_options_of_simulate(tmp_path: Path, vplan: Vplan) -> None:
     scene = tmp_path / "scene.json"
     scene.write_text(json.dumps({**SCENE, "imaging": {"blur_px": 1e4}}))
     one_line(vplan("simulate", scene, "--out", tmp_path / "o"), 1, "blur_px")
@@ -64,7 +66,7 @@ def _params_cases() -> list[tuple[Callable[[dict[str, Any]], Any], str]]:
     ]
 
 
-def test_absurd_params_and_points(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_absurd_params_and_points(chain: Path, vplan: Vplan) -> None:
     good = json.loads((chain / "p.json").read_text())
     out = chain / "new.csv"
     for mutate, fragment in _params_cases():
@@ -76,7 +78,7 @@ def test_absurd_params_and_points(chain: Path, vplan) -> None:  # type: ignore[n
     assert not out.exists()
 
 
-def test_one_outlier_is_named(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_one_outlier_is_named(chain: Path, vplan: Vplan) -> None:
     data = json.loads((chain / "features.json").read_text())
     data["images"]["translated"]["points"][3]["u"] = 5e6
     bad = chain / "outlier.json"
@@ -97,7 +99,7 @@ def _csv(chain: Path, edit: Callable[[list[str]], list[str]]) -> Path:
     return path
 
 
-def test_trajectories_that_are_not_plans(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_trajectories_that_are_not_plans(chain: Path, vplan: Vplan) -> None:
     n = 8
     servo = ("--scene", PAPER_SCENE, "--out", chain / "r.mcap")
     cases: list[tuple[Callable[[list[str]], list[str]], str]] = [
@@ -115,7 +117,7 @@ def test_trajectories_that_are_not_plans(chain: Path, vplan) -> None:  # type: i
     assert snapshot(chain).keys() - before.keys() >= {"figs", "edited.csv"}
 
 
-def test_servo_options_out_of_their_bounds(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_servo_options_out_of_their_bounds(chain: Path, vplan: Vplan) -> None:
     base = ("servo", chain / "t.csv", "--scene", PAPER_SCENE, "--out", chain / "r.mcap")
     cases = [
         (("--final-threshold", "1e9"), "--final-threshold"),
@@ -129,7 +131,7 @@ def test_servo_options_out_of_their_bounds(chain: Path, vplan) -> None:  # type:
     assert not (chain / "r.mcap").exists()
 
 
-def test_usage_texts(vplan) -> None:  # type: ignore[no-untyped-def]
+def test_usage_texts(vplan: Vplan) -> None:
     res = vplan()
     assert res.code == 0
     assert "error" not in res.err

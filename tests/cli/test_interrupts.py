@@ -72,6 +72,7 @@ def test_signals_at_random_moments_leave_the_old_files(tmp_path: Path) -> None:
         proc.send_signal(sig)
     for proc, sig, delay, work, outputs, old in jobs:
         _, err = proc.communicate(timeout=120)
+        assert isinstance(proc.args, list)
         where = f"{proc.args[3]} {sig!r} after {delay:.2f} s: {err!r}"
         if proc.returncode == 0:  # finished before the signal came
             assert all(p.read_bytes() != o for p, o in zip(outputs, old, strict=True)), where

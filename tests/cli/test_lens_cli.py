@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import REPO
+from tests.cli.conftest import REPO, Vplan
 from vplan_cli.core.lens import Lens
 from vplan_cli.errors import InputError
 from vplan_cli.io.lens import CameraLens, lens_of_capture
@@ -35,8 +35,8 @@ def _uv(path: Path) -> np.ndarray:
     return np.array([[float(r["u"]), float(r["v"])] for r in rows])
 
 
-def test_known_and_estimated_lens_plan_the_same_real_pixels(  # type: ignore[no-untyped-def]
-    tmp_path: Path, lens_scene_file: Path, vplan
+def test_known_and_estimated_lens_plan_the_same_real_pixels(
+    tmp_path: Path, lens_scene_file: Path, vplan: Vplan
 ) -> None:
     assert vplan("simulate", lens_scene_file, "--out", tmp_path / "a").code == 0
     feats = json.loads((tmp_path / "a" / "features.json").read_text())
@@ -84,8 +84,8 @@ def test_known_and_estimated_lens_plan_the_same_real_pixels(  # type: ignore[no-
     assert res.code == 0, res.err
 
 
-def test_distortion_needs_refine_and_no_camera(  # type: ignore[no-untyped-def]
-    tmp_path: Path, lens_scene_file: Path, vplan
+def test_distortion_needs_refine_and_no_camera(
+    tmp_path: Path, lens_scene_file: Path, vplan: Vplan
 ) -> None:
     assert vplan("simulate", lens_scene_file, "--out", tmp_path / "a").code == 0
     feats, out = tmp_path / "a" / "features.json", tmp_path / "p.json"
@@ -99,10 +99,11 @@ def test_distortion_needs_refine_and_no_camera(  # type: ignore[no-untyped-def]
     assert not out.exists()
 
 
-def test_a_bad_camera_key_is_one_error_line(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_a_bad_camera_key_is_one_error_line(tmp_path: Path, vplan: Vplan) -> None:
     feats = tmp_path / "f.json"
     pts = {"points": [{"id": i, "u": 1.0 * i, "v": 2.0 * i} for i in range(6)]}
-    camera = {"K": [[800, 0, 320], [0, 800, 240], [0, 0, 1]], "distortion_model": "equidistant"}
+    camera: dict[str, object] = {"K": [[800, 0, 320], [0, 800, 240], [0, 0, 1]]}
+    camera["distortion_model"] = "equidistant"
     camera["D"] = [0.1, 0.0, 0.0, 0.0, 0.3]  # equidistant has 4
     images = {"initial": pts, "translated": pts, "desired": pts}
     feats.write_text(json.dumps({"images": images, "camera": camera}))
@@ -113,8 +114,10 @@ def test_a_bad_camera_key_is_one_error_line(tmp_path: Path, vplan) -> None:  # t
 
 
 class _Record:
-    def __init__(self, K: object, model: str | None, D: list[float] | None) -> None:
-        self.K, self.distortion_model, self.D = K, model, D
+    def __init__(self, K: list[list[float]], model: str | None, D: list[float] | None) -> None:
+        self.K: list[list[float]] | None = K
+        self.distortion_model = model
+        self.D = D
 
 
 def test_lens_of_capture_from_camera_info() -> None:

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, REPO, Result
+from tests.cli.conftest import PAPER_SCENE, REPO, Result, Vplan
 from tests.io.test_outputs import snapshot, temporaries
 
 WORKCELL = REPO / "data" / "scenes" / "workcell.json"
@@ -22,7 +22,7 @@ WORKCELL = REPO / "data" / "scenes" / "workcell.json"
 
 def tiny_scene() -> dict[str, Any]:
     """The workcell scene at 1/8 resolution (160x128): rendered in a fraction of a second."""
-    scene = json.loads(WORKCELL.read_text())
+    scene: dict[str, Any] = json.loads(WORKCELL.read_text())
     K = scene["camera"]["K"]
     scene["camera"]["K"] = [[K[0][0] / 8, 0, K[0][2] / 8], [0, K[1][1] / 8, K[1][2] / 8], [0, 0, 1]]
     scene["camera"]["width"], scene["camera"]["height"] = 160, 128
@@ -43,7 +43,7 @@ def one_line(res: Result, code: int, *fragments: str) -> None:
 TMP = ".vplan-"
 
 
-def test_an_output_that_is_an_input_is_refused(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_an_output_that_is_an_input_is_refused(chain: Path, vplan: Vplan) -> None:
     f, p, t = chain / "features.json", chain / "p.json", chain / "t.csv"
     os.link(p, chain / "p_hard.json")
     (chain / "scenes").mkdir()
@@ -64,7 +64,7 @@ def test_an_output_that_is_an_input_is_refused(chain: Path, vplan) -> None:  # t
     assert temporaries(chain) == []
 
 
-def test_servo_refuses_to_overwrite_its_scene_or_its_log(chain: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_servo_refuses_to_overwrite_its_scene_or_its_log(chain: Path, vplan: Vplan) -> None:
     scene = chain / "scene.json"
     scene.write_text(PAPER_SCENE.read_text())
     before = snapshot(chain)
@@ -77,7 +77,7 @@ def test_servo_refuses_to_overwrite_its_scene_or_its_log(chain: Path, vplan) -> 
     assert snapshot(chain) == before
 
 
-def test_simulate_keeps_a_foreign_directory_given_as_bag(tmp_path: Path, vplan) -> None:  # type: ignore[no-untyped-def]
+def test_simulate_keeps_a_foreign_directory_given_as_bag(tmp_path: Path, vplan: Vplan) -> None:
     scene = tmp_path / "tiny.json"
     scene.write_text(json.dumps(tiny_scene()))
     bag = tmp_path / "mine"
@@ -107,8 +107,8 @@ def _fail_rename_to(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.mark.parametrize("unwritable", ["capture.json", "features.json", "desired.png", "cam"])
 def test_simulate_over_an_earlier_run_commits_all_or_nothing(
-    tmp_path: Path, vplan, monkeypatch: pytest.MonkeyPatch, unwritable: str
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, vplan: Vplan, monkeypatch: pytest.MonkeyPatch, unwritable: str
+) -> None:
     scene = tmp_path / "tiny.json"
     data = tiny_scene()
     scene.write_text(json.dumps(data))
@@ -127,8 +127,8 @@ def test_simulate_over_an_earlier_run_commits_all_or_nothing(
 
 
 def test_servo_with_an_unwritable_summary_leaves_no_log(
-    chain: Path, vplan, monkeypatch: pytest.MonkeyPatch
-) -> None:  # type: ignore[no-untyped-def]
+    chain: Path, vplan: Vplan, monkeypatch: pytest.MonkeyPatch
+) -> None:
     before = snapshot(chain)
     _fail_rename_to("s.json", monkeypatch)
     args = ("servo", chain / "t.csv", "--scene", PAPER_SCENE, "--max-iterations", 50)
@@ -138,8 +138,8 @@ def test_servo_with_an_unwritable_summary_leaves_no_log(
 
 
 def test_capture_over_an_earlier_capture_keeps_it_when_the_json_fails(
-    tmp_path: Path, vplan, monkeypatch: pytest.MonkeyPatch
-) -> None:  # type: ignore[no-untyped-def]
+    tmp_path: Path, vplan: Vplan, monkeypatch: pytest.MonkeyPatch
+) -> None:
     scene = tmp_path / "tiny.json"
     scene.write_text(json.dumps(tiny_scene()))
     bag = tmp_path / "cam.bag"

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from typing import get_args
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vplan_cli.core.lens import Lens, pinhole
+from vplan_cli.core.lens import DistortionModel, Lens, pinhole
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
 
@@ -18,7 +20,7 @@ def _K(f: float, skew: float = 0.0) -> np.ndarray:
 @st.composite
 def lenses(draw: st.DrawFn, skew: bool = True) -> Lens:
     """Random lenses of every model in the ranges of real webcams and wide lenses."""
-    model = draw(st.sampled_from(["plumb_bob", "rational_polynomial", "equidistant"]))
+    model: DistortionModel = draw(st.sampled_from(get_args(DistortionModel)))
     f = draw(st.floats(300, 1500))
     K = _K(f, draw(st.floats(-80, 80)) if skew else 0.0)
     if model == "plumb_bob":
@@ -129,4 +131,4 @@ def test_bad_coefficients() -> None:
         0.0,
     ]
     with pytest.raises(InputError, match="unknown"):
-        Lens(_K(800.0), "fisheye", np.zeros(4))  # type: ignore[arg-type]
+        Lens(_K(800.0), "fisheye", np.zeros(4))  # type: ignore[arg-type]  # not a model, on purpose

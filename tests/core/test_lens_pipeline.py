@@ -15,9 +15,9 @@ from tests.lens_scenes import lens_scene
 from vplan_cli.core.geometry import project
 from vplan_cli.core.jacobian import FeatureJacobian, through_lens
 from vplan_cli.core.kinematics import puma560
-from vplan_cli.core.lens import Lens, distort_path, undistort_images
+from vplan_cli.core.lens import DistortionModel, Lens, distort_path, undistort_images
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
+from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.core.simulation import features_in_camera
 from vplan_cli.errors import DegenerateGeometryError
 from vplan_cli.io.files import read_model
@@ -36,7 +36,7 @@ Q_DESIRED = np.array([1.891, 2.686, -0.754, 1.453, -1.401, -0.869])
 def test_known_lens_plans_follow_the_real_rigid_path(seed: int, k1: float, k2: float) -> None:
     """Noise-free, D given: every waypoint is the lens's image of the rigid path (~1e-9 px)."""
     scene = lens_scene(np.random.default_rng(seed), np.array([k1, k2, 0.0, 0.0, 0.0]))
-    rec = reconstruct(undistort_images(scene.lens, scene.image_dicts()), "centroid")
+    rec = reconstruct(undistort_images(scene.lens, scene.image_dicts()), Center.centroid)
     sigmas = sigmas_for(9)
     planned = distort_path(scene.lens, plan_reconstruction(rec, sigmas)[..., :2])
     truth = scene.rigid_path(sigmas)
@@ -45,7 +45,7 @@ def test_known_lens_plans_follow_the_real_rigid_path(seed: int, k1: float, k2: f
     np.testing.assert_allclose(planned[-1], scene.images["desired"], atol=1e-8, rtol=0)
     if k1 < -0.05:  # the pinhole plan of the same points is off the real path, or refused
         try:
-            pinhole = plan_reconstruction(reconstruct(scene.image_dicts(), "centroid"), sigmas)
+            pinhole = plan_reconstruction(reconstruct(scene.image_dicts(), Center.centroid), sigmas)
         except DegenerateGeometryError:
             return
         assert np.abs(pinhole[..., :2] - truth).max() > 1e-3
@@ -59,22 +59,23 @@ def test_known_lens_plans_follow_the_real_rigid_path(seed: int, k1: float, k2: f
         ("plumb_bob", [-0.2, 0.01, 2e-3, -1e-3, 0.005]),  # tangential terms too
     ],
 )
-def test_known_lens_of_every_model(model: str, D: list[float]) -> None:
+def test_known_lens_of_every_model(model: DistortionModel, D: list[float]) -> None:
     for seed in range(3):
-        scene = lens_scene(np.random.default_rng(seed), np.array(D), model=model)  # type: ignore[arg-type]
-        rec = reconstruct(undistort_images(scene.lens, scene.image_dicts()), "centroid")
+        scene = lens_scene(np.random.default_rng(seed), np.array(D), model=model)
+        rec = reconstruct(undistort_images(scene.lens, scene.image_dicts()), Center.centroid)
         sigmas = sigmas_for(5)
         planned = distort_path(scene.lens, plan_reconstruction(rec, sigmas)[..., :2])
         assert np.abs(planned - scene.rigid_path(sigmas)).max() < 1e-6
 
 
+FIVE_TERM_MODELS: list[DistortionModel] = ["plumb_bob", "rational_polynomial"]
 lens_strategy = st.tuples(
-    st.sampled_from(["plumb_bob", "rational_polynomial"]),
+    st.sampled_from(FIVE_TERM_MODELS),
     st.floats(-0.05, 0.05),
     st.floats(-0.01, 0.01),
     st.floats(-1e-3, 1e-3),
     st.floats(-1e-3, 1e-3),
-).map(lambda p: Lens(K, p[0], np.array([p[1], p[2], p[3], p[4], 0.0])))  # type: ignore[arg-type]
+).map(lambda p: Lens(K, p[0], np.array([p[1], p[2], p[3], p[4], 0.0])))
 
 
 @settings(max_examples=25, deadline=None)

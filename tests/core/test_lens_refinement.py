@@ -7,18 +7,20 @@ import pytest
 from hypothesis import Phase, assume, given, settings
 from hypothesis import strategies as st
 
-from tests.lens_scenes import lens_scene
-from vplan_cli.core.lens import distort_path
+from tests.lens_scenes import LensScene, lens_scene
+from vplan_cli.core.lens import DistortionTerms, Lens, distort_path
 from vplan_cli.core.lens_refinement import refine_with_distortion, with_rotations
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
-from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.refinement import usable_images
+from vplan_cli.core.reconstruction import Center, ProjectiveReconstruction, reconstruct
+from vplan_cli.core.refinement import RefinementReport, usable_images
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
 
-def _estimate(scene, terms: int = 2):  # type: ignore[no-untyped-def]
+def _estimate(
+    scene: LensScene, terms: int = 2
+) -> tuple[ProjectiveReconstruction, RefinementReport, Lens]:
     images = scene.image_dicts()
-    rec = reconstruct(images, "centroid")
+    rec = reconstruct(images, Center.centroid)
     return refine_with_distortion(rec.ids, usable_images(images, rec.ids), rec, terms)
 
 
@@ -29,7 +31,7 @@ def test_noise_free_terms_and_plan_are_exact(seed: int, k1: float, k2: float) ->
     scene = lens_scene(np.random.default_rng(seed), np.array([k1, k2, 0.0, 0.0, 0.0]))
     images = scene.image_dicts()
     try:  # the linear start on distorted points may refuse (bench_lens.py counts how often)
-        rec = reconstruct(images, "centroid")
+        rec = reconstruct(images, Center.centroid)
         with_rotations(rec, usable_images(images, rec.ids)).rotations["rotated"]
     except (DegenerateGeometryError, KeyError):
         assume(False)
@@ -69,7 +71,7 @@ def test_features_in_the_middle_of_the_image_are_refused() -> None:
 def test_a_scene_without_rotation_images_is_refused() -> None:
     scene = lens_scene(np.random.default_rng(1), np.array([-0.2, 0.0, 0.0, 0.0, 0.0]))
     images = {r: p for r, p in scene.image_dicts().items() if not r.startswith("rotated")}
-    rec = reconstruct(images, "centroid")
+    rec = reconstruct(images, Center.centroid)
     with pytest.raises(InputError, match="needs a learning rotation"):
         refine_with_distortion(rec.ids, usable_images(images, rec.ids), rec, 1)
 
@@ -86,13 +88,13 @@ def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() 
     D = np.array([-0.3, k2, 0.0, 0.0, 0.0])
     scene = lens_scene(np.random.default_rng([3, 99]), D)
     with pytest.raises(DegenerateGeometryError, match="mixed sign"):
-        reconstruct(scene.image_dicts(), "centroid")
+        reconstruct(scene.image_dicts(), Center.centroid)
     features = Features(
         images=Images(
             **{r: ImageFeatures.from_arrays(scene.ids, uv) for r, uv in scene.images.items()}
         )
     )
-    params = reconstruct_stage(features, "centroid", refine=True, distortion="k1k2")  # type: ignore[arg-type]
+    params = reconstruct_stage(features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2)
     assert params.refinement is not None
     assert params.refinement.distortion is not None
     np.testing.assert_allclose(params.refinement.distortion, D[:2], atol=1e-7)
@@ -116,7 +118,7 @@ def test_six_features_and_one_rotation_give_the_right_plan_or_a_refusal() -> Non
     )
     refusal: DegenerateGeometryError | None = None
     try:
-        params = reconstruct_stage(features, "centroid", refine=True, distortion="k1k2")  # type: ignore[arg-type]
+        params = reconstruct_stage(features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2)
     except DegenerateGeometryError as err:
         refusal = err
     if refusal is not None:

@@ -129,11 +129,11 @@ def test_capture_writer_keeps_an_earlier_capture_until_it_commits(
     real = os.rename
     failed: list[bool] = []
 
-    def failing(src: object, dst: object) -> None:  # the first rename onto capture.json
+    def failing(src: str, dst: str) -> None:  # the first rename onto capture.json
         if Path(str(dst)).name == "capture.json" and not failed:
             failed.append(True)
             raise PermissionError(13, "Permission denied")
-        real(src, dst)  # type: ignore[arg-type]
+        real(src, dst)
 
     def capture_again() -> None:
         with CaptureWriter(tmp_path) as writer:

@@ -8,7 +8,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 from pydantic import Field, FiniteFloat, model_validator
@@ -77,7 +77,7 @@ class CameraLens(Model):
                 )
                 raise ValueError(msg)
             distortion_model, d = "plumb_bob", []
-        model: DistortionModel = distortion_model  # type: ignore[assignment]
+        model = cast(DistortionModel, distortion_model)  # one of COEFFICIENTS: checked above
         return cls(K=(k / k[2, 2]).tolist(), distortion_model=model, D=d[: COEFFICIENTS[model]])
 
 
