@@ -39,9 +39,10 @@ class LensScene:
         return as_point_maps(self.ids, self.images)
 
     def rigid_path(self, sigmas: np.ndarray, lens: Lens | None = None) -> np.ndarray:
-        """(S, N, 2) real pixels of the rigid motion that moves the centroid straight and
-        turns on the geodesic (the plan's target, ``--center centroid``), through ``lens``
-        (default the scene's).
+        """(S, N, 2) real pixels of the plan's target rigid motion, through ``lens``.
+
+        The motion moves the centroid straight and turns on the geodesic (the plan's target,
+        ``--center centroid``); ``lens`` defaults to the scene's.
         """
         lens = self.lens if lens is None else lens
         motion = invert(self.cT0) @ self.cT1
@@ -75,8 +76,9 @@ def lens_scene(
     min_span: float = 0.5,
     model: DistortionModel = "plumb_bob",
 ) -> LensScene:
-    """A random scene through a lens ``D`` of ``model`` (default: plumb_bob, k1 in [-0.4, 0],
-    small k2).
+    """A random scene through a lens ``D`` of ``model``.
+
+    By default plumb_bob, k1 in [-0.4, 0], small k2.
 
     Rejection-samples poses until every feature of every image (and of the true path) lies
     in front of the camera within :data:`MAX_RADIUS` and the features span at least

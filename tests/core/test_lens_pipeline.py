@@ -1,5 +1,7 @@
-"""Real lenses through the pipeline: known D (undistort -> reconstruct -> plan -> distort),
-the servo's Jacobian through the lens, and the servo on a distorting camera.
+"""Real lenses through the pipeline.
+
+Known D (undistort -> reconstruct -> plan -> distort), the servo's Jacobian through the
+lens, and the servo on a distorting camera.
 """
 
 from __future__ import annotations

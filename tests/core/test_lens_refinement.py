@@ -77,8 +77,9 @@ def test_a_scene_without_rotation_images_is_refused() -> None:
 
 
 def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() -> None:
-    """This scene's distorted points make the linear step refuse (depths of mixed sign);
-    the refinement then starts from points undistorted by a guessed lens.
+    """This scene's distorted points make the linear step refuse (depths of mixed sign).
+
+    The refinement then starts from points undistorted by a guessed lens.
     """
     from vplan_cli.io.features import Features, ImageFeatures, Images
     from vplan_cli.pipeline import plan
@@ -94,7 +95,9 @@ def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() 
             **{r: ImageFeatures.from_arrays(scene.ids, uv) for r, uv in scene.images.items()}
         )
     )
-    params = reconstruct_stage(features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2)
+    params = reconstruct_stage(
+        features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2
+    )
     assert params.refinement is not None
     assert params.refinement.distortion is not None
     np.testing.assert_allclose(params.refinement.distortion, D[:2], atol=1e-7)
@@ -103,8 +106,9 @@ def test_linear_refusal_of_distorted_points_is_retried_through_a_guessed_lens() 
 
 
 def test_six_features_and_one_rotation_give_the_right_plan_or_a_refusal() -> None:
-    """Few features, strong distortion, one rotation: a local minimum (k2 = -3.7 ± 3.3 on
-    this scene) must be refused, never planned.
+    """Few features, strong distortion, one rotation: a local minimum is refused.
+
+    The local minimum (k2 = -3.7 ± 3.3 on this scene) must be refused, never planned.
     """
     from vplan_cli.io.features import Features, ImageFeatures, Images
     from vplan_cli.pipeline import plan
@@ -118,7 +122,9 @@ def test_six_features_and_one_rotation_give_the_right_plan_or_a_refusal() -> Non
     )
     refusal: DegenerateGeometryError | None = None
     try:
-        params = reconstruct_stage(features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2)
+        params = reconstruct_stage(
+            features, Center.centroid, refine=True, distortion=DistortionTerms.k1k2
+        )
     except DegenerateGeometryError as err:
         refusal = err
     if refusal is not None:

@@ -20,7 +20,9 @@ def _one_line(text: str) -> str:
 
 
 def _interrupted(program: bool) -> None:
-    """One line, and out. The cleanup has run (every ``with`` block is left); a program
+    """One line, and out.
+
+    The cleanup has run (every ``with`` block is left); a program
     (``argv`` from the command line) leaves at once with ``os._exit``, because interpreter
     finalisation after an interrupt can crash in C extensions' threads.
     """

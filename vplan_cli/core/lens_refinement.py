@@ -123,8 +123,10 @@ class _LensProblem(_Problem):
 
 
 def distortion_signal(J: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """Per column in ``columns``: the fraction of its (unit-normalised) direction that the
-    other columns of ``J`` cannot reproduce (1: independent, 0: absorbed).
+    """Per column in ``columns``: how much of it the other columns of ``J`` cannot reproduce.
+
+    The fraction of its (unit-normalised) direction outside the span of the other columns
+    (1: independent, 0: absorbed).
     """
     norms = np.linalg.norm(J, axis=0)
     Jn = J / np.where(norms > 0, norms, 1.0)
@@ -139,8 +141,10 @@ def distortion_signal(J: np.ndarray, columns: np.ndarray) -> np.ndarray:
 def with_rotations(
     rec: ProjectiveReconstruction, px: dict[str, np.ndarray]
 ) -> ProjectiveReconstruction:
-    """``rec`` with the linear estimates (eq. 22–23) of every rotation image in ``px`` that it
-    lacks (``--center centroid`` needs none, the lens terms need ``K`` and so a rotation).
+    """``rec`` with the linear estimates (eq. 22–23) of the rotation images it lacks.
+
+    Every rotation image in ``px`` that it lacks (``--center centroid`` needs none, the lens
+    terms need ``K`` and so a rotation).
     A rotation too small or too noisy to estimate is left out.
     """
     T = rec.normalisation
@@ -182,8 +186,10 @@ def _best_start(
     k_start: np.ndarray,
     extra: list[tuple[RigidModel, np.ndarray]] | None = None,
 ) -> OptimizeResult:
-    """The lowest-cost converged solution from several starts (strong barrel distortion has
-    local minima near the linear start, which took the distorted points for pinhole ones):
+    """The lowest-cost converged solution from several starts.
+
+    Strong barrel distortion has local minima near the linear start, which took the
+    distorted points for pinhole ones. The starts:
     all terms from zero; k1 from each of :data:`K1_STARTS`; the pinhole refinement, then k1,
     then (for two terms) k1 and k2; k1 alone from zero, then both; and the ``extra`` starts
     (rigid models of points undistorted by guessed lenses, with those lenses' k).
@@ -259,8 +265,9 @@ def _guess_lenses(images: dict[str, dict[int, tuple[float, float]]]) -> list[Len
 def _through(
     lens: Lens, images: dict[str, dict[int, tuple[float, float]]], center: Center
 ) -> tuple[ProjectiveReconstruction, GuessedStart]:
-    """The linear reconstruction (with every rotation it can estimate) of the points
-    undistorted by ``lens``.
+    """The linear reconstruction of the points undistorted by ``lens``.
+
+    With every rotation it can estimate.
     """
     from vplan_cli.core.lens import undistort_images
     from vplan_cli.core.reconstruction import reconstruct
@@ -278,8 +285,10 @@ def _guessed_models(
     rot_roles: set[str],
     terms: int,
 ) -> list[tuple[RigidModel, np.ndarray]]:
-    """Rigid models (in the normalised frame ``T``) and k of every guessed lens whose
-    undistorted points the linear steps accept with the same rotations.
+    """Rigid models (in the normalised frame ``T``) and k of every acceptable guessed lens.
+
+    A guessed lens is acceptable when the linear steps accept its undistorted points with the
+    same rotations.
     """
     out = []
     for lens in _guess_lenses(images):

@@ -240,8 +240,10 @@ def _coverage(
 
 
 def real_outline(view: TagView, lens: Lens | None, per_edge: int = 32) -> np.ndarray:
-    """The tag's outline in real pixels: the 4 corners, or (with a lens, whose image of a
-    straight edge bends) ``4 * per_edge`` points along the edges.
+    """The tag's outline in real pixels.
+
+    The 4 corners, or (with a lens, whose image of a straight edge bends) ``4 * per_edge``
+    points along the edges.
     """
     quad = view.outline()
     if lens is None:
@@ -260,8 +262,9 @@ def render_tags(
     supersample: int = 8,
     lens: Lens | None = None,
 ) -> np.ndarray:
-    """The noise-free irradiance image (float, grey levels) of the tags over the background,
-    through ``lens`` when given (the views' homographies then map to its ideal pixels).
+    """The noise-free irradiance image (float, grey levels) of the tags over the background.
+
+    Through ``lens`` when given (the views' homographies then map to its ideal pixels).
     """
     if supersample < 1:
         msg = f"supersample must be >= 1, got {supersample}"
