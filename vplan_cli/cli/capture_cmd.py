@@ -196,10 +196,7 @@ def _parse_frames(frames: list[str]) -> dict[str, object]:
     missing = [r for r in REQUIRED_ROLES if r not in specs]
     if missing:
         msg = f"need frames for {', '.join(missing)} (initial, translated, desired required)"
-        raise UsageError(
-            msg,
-            "--frame",
-        )
+        raise UsageError(msg, "--frame")
     return specs
 
 

@@ -135,10 +135,7 @@ def capture_stills(
             f"(markers moving less than {tolerance_px:g} px per frame) for {len(roles)} roles "
             f"({', '.join(roles)}); found: {found}"
         )
-        raise InputError(
-            msg,
-            bag,
-        )
+        raise InputError(msg, bag)
     by_role = dict(zip(roles, segments, strict=True))
     role_of = {k: role for role, seg in by_role.items() for k in range(seg.first, seg.last + 1)}
 
