@@ -10,6 +10,7 @@ from tests.scenes import TrueScene, true_scenes
 from vplan_cli.core.geometry import rotation_matrix
 from vplan_cli.core.planning import plan_image_trajectory
 from vplan_cli.core.reconstruction import Center, reconstruct
+from vplan_cli.core.separable import SMALLEST_COUNT
 
 SETTINGS = settings(
     max_examples=30,
@@ -149,7 +150,9 @@ def test_named_results_of_eq_18_24_in_pixel_frame(scene: TrueScene) -> None:
     translated = scene.camera_points(scene.cT0 @ np.block([[np.eye(3), t[:, None]], [0, 0, 0, 1]]))
     np.testing.assert_allclose(tr.zt * scale, translated[:, 2], rtol=1e-8)
     np.testing.assert_allclose(tr.g_t * scale, Kt, rtol=1e-7, atol=1e-7 * np.abs(Kt).max())
-    assert tr.singular_values.shape == (2 * len(p0),)
+    # the largest singular value, then the smallest few (O(N): core/separable.py)
+    assert 2 <= len(tr.singular_values) <= 1 + SMALLEST_COUNT
+    assert np.all(np.diff(tr.singular_values) <= 0)
     assert tr.singular_values[-1] < 1e-8 * tr.singular_values[0]
 
     motion = projective_motion(tr.z0[:, None] * p0, homogeneous(scene.images["desired"]), "desired")
@@ -161,4 +164,4 @@ def test_named_results_of_eq_18_24_in_pixel_frame(scene: TrueScene) -> None:
     np.testing.assert_allclose(motion.b * scale, b, rtol=1e-6, atol=1e-9 * np.abs(K).max())
     G, _, _, s = motion  # still a tuple
     assert G is motion.G
-    assert len(s) == 12 + len(p0)
+    assert 2 <= len(s) <= 1 + SMALLEST_COUNT

@@ -115,6 +115,6 @@ def homography_residual_px(src: np.ndarray, dst: np.ndarray) -> float:
     A[0::2, 6:9] = b[:, 1:2] * a
     A[1::2, 0:3] = b[:, 2:3] * a
     A[1::2, 6:9] = -b[:, 0:1] * a
-    H = np.linalg.inv(Td) @ np.linalg.svd(A)[2][-1].reshape(3, 3) @ Ts
+    H = np.linalg.inv(Td) @ np.linalg.svd(A, full_matrices=False)[2][-1].reshape(3, 3) @ Ts
     mapped = homogeneous(src) @ H.T
     return float(np.sqrt(np.mean(np.sum((dehomogenise(mapped) - dst) ** 2, axis=1))))

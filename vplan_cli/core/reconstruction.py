@@ -24,6 +24,7 @@ from vplan_cli.core.geometry import (
     rotation_angle_from_eigenvalues,
 )
 from vplan_cli.core.roles import REQUIRED_ROLES, ROTATION_ROLES
+from vplan_cli.core.separable import null_vector
 from vplan_cli.errors import ConditioningError, DegenerateGeometryError, InputError, Remedy
 
 
@@ -79,7 +80,8 @@ class LinearFit:
     """Diagnostics of one homogeneous linear system and of its reprojection.
 
     Attributes:
-        singular_values: the system's singular values, descending; the last is the null space.
+        singular_values: the system's largest singular value, then its smallest few,
+            descending; the last is the null space.
         residual_px: (N,) reprojection error of each feature in that image, pixels.
     """
 
@@ -217,12 +219,6 @@ def match_ids(
 # --------------------------------------------------------------------------- linear algebra
 
 
-def _null_vector(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Right singular vector of the smallest singular value, and all singular values."""
-    _, s, Vt = np.linalg.svd(A, full_matrices=False)
-    return Vt[-1], s
-
-
 def _check_null_space(s: np.ndarray, what: str, advice: str) -> None:
     """Refuse a homogeneous system whose null space is not one-dimensional (exactly)."""
     relative = s[-2] / s[0]
@@ -258,7 +254,9 @@ class TranslationDepths(NamedTuple):
         zt: (N,) depths of the translated image, same scale.
         g_t: (3,) the virtual translation ``g0^t`` of eq. (18): ``zt p_t = z0 p_0 + g_t``,
             normalised homogeneous coordinates in the depths' scale.
-        singular_values: (2N,) of the system of eq. (21), descending; the last is ~0.
+        singular_values: of the system of eq. (18) in ``(g, zt, z0)``: its largest, then its
+            smallest few (:func:`vplan_cli.core.separable.null_vector`), descending; the
+            last is ~0.
     """
 
     z0: np.ndarray
@@ -270,28 +268,43 @@ class TranslationDepths(NamedTuple):
 def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> TranslationDepths:
     """Depths ``Z0, Zt`` up to scale from a pure translation, eq. (18)–(21).
 
+    Solves eq. (18), ``zt_i pt_i - z0_i p0_i - g = 0`` for all ``i``, as one homogeneous
+    system in ``(g, zt, z0)`` (3N equations, 2N + 3 unknowns): the paper's eq. (21)
+    eliminates ``g`` by cyclic differences of consecutive features, which weights the
+    noise by the (arbitrary) order of the ids; the system with ``g`` has the same exact
+    solution and is solved in O(N) by eliminating each feature's depths
+    (:func:`vplan_cli.core.separable.null_vector`).
+
     Args:
         p0: (N, 3) normalised homogeneous points of the initial image.
         pt: (N, 3) the same points after the pure translation.
+
+    Raises:
+        DegenerateGeometryError: a feature does not move (its depths are not fixed), or
+            the system's null space is not one-dimensional.
     """
     N = len(p0)
-
-    def B(p: np.ndarray) -> np.ndarray:  # the cyclic difference matrix below eq. (21)
-        out = np.zeros((3 * N, N))
-        for k in range(N):
-            out[3 * k : 3 * k + 3, k] = p[k]
-            out[3 * k : 3 * k + 3, (k + 1) % N] = -p[(k + 1) % N]
-        return out
-
-    A = np.hstack([B(pt), -B(p0)])
-    x, s = _null_vector(A)
+    Q = np.stack([pt, -p0], axis=2)  # (N, 3, 2): the columns of zt_i and z0_i
+    q = np.linalg.svd(Q, compute_uv=False)
+    still = np.flatnonzero(q[:, 1] < RANK_TOL * q[:, 0])
+    if len(still):
+        msg = (
+            f"translated: {len(still)} feature(s) (index {', '.join(map(str, still[:5]))}"
+            f"{', ...' if len(still) > 5 else ''}) do not move between the initial and "
+            "translated images, so this image does not fix their depths; it must show a pure "
+            "translation of the end-effector from the initial pose, large enough and not along "
+            "the line of sight"
+        )
+        raise DegenerateGeometryError(msg)
+    sol = null_vector(np.broadcast_to(-np.eye(3), (N, 3, 3)), Q)
+    s = sol.singular_values
     _check_null_space(
         s,
         "translated: this image does not fix the depths",
         "it must show a pure translation of the end-effector from the initial pose, large "
         "enough and not along the line of sight",
     )
-    zt, z0 = x[:N], x[N:]
+    zt, z0 = sol.x[:, 0], sol.x[:, 1]
     scale = z0.mean()
     zt, z0 = zt / scale, z0 / scale
     if np.any(z0 <= 0) or np.any(zt <= 0):
@@ -350,7 +363,8 @@ class ProjectiveMotion(NamedTuple):
         G: (3, 3) projective rotation, real eigenvalue 1.
         b: (3,) offset, normalised homogeneous coordinates in the depths' scale.
         z: (N,) depths of the moved image, in the scale of ``w`` (initial depths mean 1).
-        singular_values: (12 + N,) of the linear system, descending; the last is ~0.
+        singular_values: of the linear system (3N × (12 + N)): its largest, then its smallest
+            few (:func:`vplan_cli.core.separable.null_vector`), descending; the last is ~0.
     """
 
     G: np.ndarray
@@ -382,12 +396,13 @@ def projective_motion(w0: np.ndarray, p: np.ndarray, role: str) -> ProjectiveMot
     W = np.diag(np.sqrt(N) / spread) @ axes
     Tp = normalising_similarity(p[:, :2] / p[:, 2:3])
     wn, pn = (w0 - centre) @ W.T, p @ Tp.T
-    A = np.zeros((3 * N, 12 + N))
+    # per feature three rows (I3 ⊗ wn_i^T | I3) (vec G', b') - pn_i z_i, in O(N)
+    M = np.zeros((N, 3, 12))
     for r in range(3):
-        A[r::3, 3 * r : 3 * r + 3] = wn
-        A[r::3, 9 + r] = 1.0
-    A[np.arange(3 * N), 12 + np.repeat(np.arange(N), 3)] = -pn.ravel()
-    x, s = _null_vector(A)
+        M[:, r, 3 * r : 3 * r + 3] = wn
+        M[:, r, 9 + r] = 1.0
+    sol = null_vector(M, -pn[:, :, None])
+    x, s = np.concatenate([sol.m, sol.x[:, 0]]), sol.singular_values
     _check_null_space(
         s,
         f"{role}: the motion to this image is not determined",

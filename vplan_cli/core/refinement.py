@@ -277,7 +277,7 @@ def resection(M: np.ndarray, Y: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, 
     A = np.zeros((2 * len(Y), 12))
     A[0::2, 0:4], A[0::2, 8:12] = Yc, -x[:, :1] * Yc
     A[1::2, 4:8], A[1::2, 8:12] = Yc, -x[:, 1:] * Yc
-    P = np.linalg.svd(A)[2][-1].reshape(3, 4)
+    P = np.linalg.svd(A, full_matrices=False)[2][-1].reshape(3, 4)
     if np.linalg.det(P[:, :3]) < 0:
         P = -P
     U, sv, Vt = np.linalg.svd(P[:, :3])
