@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -150,6 +150,9 @@ bench-sweep: $(STAMP)
 	$(PY) benchmarks/bench_sweep.py
 
 ## Plans and servo runs under pixel noise: the README's table and docs/noise.png.
+bench-scaling: $(STAMP)  # reconstruct's cost in N (issue 9); --refine only up to 300
+	$(PY) benchmarks/bench_scaling.py --refine-sizes 100 300
+
 bench-noise: $(STAMP)
 	$(PY) benchmarks/bench_noise.py --seeds 12 --servo-seeds 5 --plot docs/noise.png
 

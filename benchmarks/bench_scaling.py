@@ -21,6 +21,7 @@ import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import TypeVar
 
@@ -32,12 +33,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from vplan_cli.core.geometry import transform
 from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.core.refinement import refined_reconstruction
-from vplan_cli.core.simulation import LearningMotions, as_point_maps, learning_poses, simulate_images
+from vplan_cli.core.simulation import (
+    LearningMotions,
+    as_point_maps,
+    learning_poses,
+    simulate_images,
+)
 
 T = TypeVar("T")
 
 
-def scene(n: int, noise: float, seed: int = 0) -> tuple[dict[str, dict[int, tuple[float, float]]], np.ndarray]:
+def scene(
+    n: int, noise: float, seed: int = 0
+) -> tuple[dict[str, dict[int, tuple[float, float]]], np.ndarray]:
     """The learning images of ``n`` random features, and their true initial depths."""
     rng = np.random.default_rng(seed)
     K = np.array([[1000.0, 5.0, 640.0], [0.0, 1010.0, 512.0], [0.0, 0.0, 1.0]])
@@ -86,12 +94,12 @@ def main() -> None:
     for n in sorted(set(args.sizes) | set(args.refine_sizes)):
         images, truth = scene(n, args.noise)
         if n in args.sizes:
-            rec, t, mem = measured(lambda: reconstruct(images, Center(args.center)))
+            rec, t, mem = measured(partial(reconstruct, images, Center(args.center)))
             err = depth_error(rec.initial_depths, truth)
             print(f"| {n} | linear | {t:.3g} | {mem:.3g} | {err:.2g} |", flush=True)
         if n in args.refine_sizes:
             (ref, _), t, mem = measured(
-                lambda: refined_reconstruction(images, Center(args.center))
+                partial(refined_reconstruction, images, Center(args.center))
             )
             err = depth_error(ref.initial_depths, truth)
             print(f"| {n} | refined | {t:.3g} | {mem:.3g} | {err:.2g} |", flush=True)

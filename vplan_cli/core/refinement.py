@@ -46,6 +46,7 @@ from vplan_cli.core.geometry import (
     rotation_matrix,
     skew,
 )
+from vplan_cli.core.memory import check_memory
 from vplan_cli.core.reconstruction import (
     COPLANAR_RESIDUAL_RATIO,
     COPLANAR_TOL,
@@ -992,6 +993,26 @@ def _starts(
     return [(kind, gauged(model)) for kind, model in starts]
 
 
+DENSE_COPIES = 4
+"""Dense Jacobian-sized arrays the refinement holds at once (MINPACK's copy, ``pinv``'s SVD)."""
+
+
+def _check_refinement_memory(n: int, images: int) -> None:
+    """Refuse a refinement whose dense Jacobian (``2N·images × 3N``) the machine cannot hold.
+
+    The refinement is O(N²) in memory and O(N³) in time (dense Levenberg–Marquardt and the
+    pseudo-inverse of :func:`_uncertainty`); the linear method is O(N).
+    """
+    rows, cols = 2 * n * images + 2, 3 * n + 20
+    check_memory(
+        DENSE_COPIES * 8.0 * rows * cols,
+        f"the refinement of {n} features",
+        "its cost grows with the cube of the number of features (a few hundred take "
+        "minutes): refine a subset of the features, or use the linear method (no --refine), "
+        "which is linear in the number of features",
+    )
+
+
 def _refine(
     ids: np.ndarray,
     px: dict[str, np.ndarray],
@@ -1001,6 +1022,7 @@ def _refine(
     linear_refusal: str | None = None,
 ) -> tuple[ProjectiveReconstruction, RefinementReport, RigidModel]:
     """Probe every start, refine the best to convergence, map back to eq. (10)."""
+    _check_refinement_memory(len(ids), len(px))
     T = skeleton.normalisation
     starts = _starts(px, T, linear)
     if not starts:

@@ -52,7 +52,9 @@ class SeparableSolution(NamedTuple):
     singular_values: np.ndarray
 
 
-def _pencil_value(R: np.ndarray, F: np.ndarray, sigma2: np.ndarray, lam: float, j: int) -> tuple[float, np.ndarray]:
+def _pencil_value(
+    R: np.ndarray, F: np.ndarray, sigma2: np.ndarray, lam: float, j: int
+) -> tuple[float, np.ndarray]:
     """The ``j``-th smallest eigenvalue of ``(RᵀR, W(λ))`` and its vector ``m`` (unit)."""
     weights = 1.0 / (sigma2 - lam)
     W = np.eye(R.shape[1]) + (F.T * weights) @ F
@@ -80,7 +82,9 @@ def _small_eigenvalue(
     top = bound * (1 - 1e-12)
     if _pencil_value(R, F, sigma2, top, j)[0] - top > 0:
         return None
-    lam = brentq(lambda t: _pencil_value(R, F, sigma2, t, j)[0] - t, 0.0, top, xtol=1e-300, rtol=1e-15)
+    lam = brentq(
+        lambda t: _pencil_value(R, F, sigma2, t, j)[0] - t, 0.0, top, xtol=1e-300, rtol=1e-15
+    )
     return float(lam), _pencil_value(R, F, sigma2, float(lam), j)[1]
 
 

@@ -46,8 +46,10 @@ class FitReport(Model):
     """One linear system: its singular values and the reprojection residual of its fit."""
 
     singular_values: list[FiniteFloat] = Field(
-        description="descending; the last is the null space (empty when the linear method "
-        "refused and the refined residuals stand in, refinement.linear_refusal)"
+        description="the system's largest singular value, then its smallest few (at most 3; "
+        "not the whole spectrum since the O(N) solver), descending; the last is the null "
+        "space (empty when the linear method refused and the refined residuals stand in, "
+        "refinement.linear_refusal)"
     )
     residual_rms_px: FiniteFloat
     residual_max_px: FiniteFloat
