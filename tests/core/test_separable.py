@@ -69,3 +69,30 @@ def test_3000_features_linear_reconstruct() -> None:
     for fit in rec.fits.values():
         assert fit.residual_max_px < 1e-6
         assert fit.singular_values[-1] < 1e-10 * fit.singular_values[0]
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(6, 40), noise=st.floats(0.0, 0.05))
+def test_cyclic_system_of_eq_21_as_the_dense_svd(seed: int, n: int, noise: float) -> None:
+    """Eq. (21)'s ``[B(pt) -B(p0)]``: the sparse iteration gives the dense SVD's vector."""
+    from vplan_cli.core.reconstruction import _cyclic_null_vector
+
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 3)) + np.array([0.0, 0.0, 4.0])
+    t = rng.normal(size=3) * 0.5
+    p0 = X / X[:, 2:3]
+    pt = (X + t) / (X + t)[:, 2:3] + np.c_[rng.normal(0, noise, (n, 2)), np.zeros(n)]
+
+    def B(p: np.ndarray) -> np.ndarray:
+        out = np.zeros((3 * n, n))
+        for k in range(n):
+            out[3 * k : 3 * k + 3, k] = p[k]
+            out[3 * k : 3 * k + 3, (k + 1) % n] = -p[(k + 1) % n]
+        return out
+
+    _, s, Vt = np.linalg.svd(np.hstack([B(pt), -B(p0)]), full_matrices=False)
+    x, got = _cyclic_null_vector(p0, pt)
+    np.testing.assert_allclose(got[0], s[0], rtol=1e-8)
+    np.testing.assert_allclose(got[1:], s[-2:], rtol=1e-6, atol=1e-12 * s[0])
+    if s[-2] > 1.5 * s[-1]:  # a well-separated minimiser (the iteration converges)
+        np.testing.assert_allclose(x * np.sign(x @ Vt[-1]), Vt[-1], atol=1e-8)

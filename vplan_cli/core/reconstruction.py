@@ -254,9 +254,8 @@ class TranslationDepths(NamedTuple):
         zt: (N,) depths of the translated image, same scale.
         g_t: (3,) the virtual translation ``g0^t`` of eq. (18): ``zt p_t = z0 p_0 + g_t``,
             normalised homogeneous coordinates in the depths' scale.
-        singular_values: of the system of eq. (18) in ``(g, zt, z0)``: its largest, then its
-            smallest few (:func:`vplan_cli.core.separable.null_vector`), descending; the
-            last is ~0.
+        singular_values: of the system of eq. (21): its largest, then its two smallest,
+            descending; the last is ~0.
     """
 
     z0: np.ndarray
@@ -265,15 +264,59 @@ class TranslationDepths(NamedTuple):
     singular_values: np.ndarray
 
 
+CYCLIC_ITERATIONS = 100
+"""Most steps of the inverse subspace iteration of :func:`_cyclic_null_vector`."""
+
+
+def _cyclic_null_vector(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest right singular vector of eq. (21)'s ``[B(pt) -B(p0)]``, in O(N).
+
+    ``B(p)`` (below eq. 21) has, for feature ``k``, ``p_k`` in column ``k`` and
+    ``-p_{k+1}`` in column ``k + 1`` (cyclically) of rows ``3k .. 3k+2``: the matrix is
+    sparse, its Gram matrix cyclic block-tridiagonal. Inverse subspace iteration with a
+    sparse LU of ``AᵀA + δ I`` (δ = 1e-12 of its mean diagonal) and a Rayleigh–Ritz step on
+    ``A`` itself (an SVD of ``A X``, so the smallest singular values are not squared)
+    converges to the same vector as the dense SVD.
+
+    Returns:
+        The unit vector ``(zt, z0)`` and the singular values: the largest, then the two
+        smallest, descending.
+    """
+    from scipy.sparse import csc_matrix, identity
+    from scipy.sparse.linalg import eigsh, splu
+
+    N = len(p0)
+    k = np.arange(N)
+    k1 = (k + 1) % N
+    rows = np.tile((3 * k[:, None] + np.arange(3)).ravel(), 4)
+    cols = np.concatenate([np.repeat(c, 3) for c in (k, k1, N + k, N + k1)])
+    vals = np.concatenate([pt.ravel(), -pt[k1].ravel(), -p0.ravel(), p0[k1].ravel()])
+    A = csc_matrix((vals, (rows, cols)), shape=(3 * N, 2 * N))
+    H = (A.T @ A).tocsc()
+    shift = 1e-12 * float(H.diagonal().mean())
+    lu = splu(csc_matrix(H + shift * identity(2 * N, format="csc")))
+    X = np.linalg.qr(np.random.default_rng(0).normal(size=(2 * N, 3)))[0]
+    previous, last = np.inf, np.zeros(2 * N)
+    floor = 1e-15 * float(np.sqrt(H.diagonal().max()))
+    for _ in range(CYCLIC_ITERATIONS):
+        X = np.linalg.qr(lu.solve(X))[0]
+        _, s, Vt = np.linalg.svd(A @ X, full_matrices=False)
+        X = X @ Vt.T
+        x = X[:, -1]
+        moved = float(np.linalg.norm(x - np.sign(x @ last) * last))
+        if moved <= 1e-11 and abs(s[1] - previous) <= 1e-8 * s[1] + floor:
+            break
+        previous, last = float(s[1]), x
+    largest = float(np.sqrt(eigsh(H, k=1, which="LA", return_eigenvectors=False)[0]))
+    return X[:, -1], np.array([largest, s[1], s[2]])
+
+
 def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> TranslationDepths:
     """Depths ``Z0, Zt`` up to scale from a pure translation, eq. (18)–(21).
 
-    Solves eq. (18), ``zt_i pt_i - z0_i p0_i - g = 0`` for all ``i``, as one homogeneous
-    system in ``(g, zt, z0)`` (3N equations, 2N + 3 unknowns): the paper's eq. (21)
-    eliminates ``g`` by cyclic differences of consecutive features, which weights the
-    noise by the (arbitrary) order of the ids; the system with ``g`` has the same exact
-    solution and is solved in O(N) by eliminating each feature's depths
-    (:func:`vplan_cli.core.separable.null_vector`).
+    The null vector of eq. (21)'s sparse ``3N × 2N`` system ``[B(pt) -B(p0)]`` (cyclic
+    differences of eq. 18 between consecutive features), computed in O(N) by
+    :func:`_cyclic_null_vector` instead of a dense SVD.
 
     Args:
         p0: (N, 3) normalised homogeneous points of the initial image.
@@ -296,15 +339,14 @@ def depths_from_translation(p0: np.ndarray, pt: np.ndarray) -> TranslationDepths
             "the line of sight"
         )
         raise DegenerateGeometryError(msg)
-    sol = null_vector(np.broadcast_to(-np.eye(3), (N, 3, 3)), Q)
-    s = sol.singular_values
+    x, s = _cyclic_null_vector(p0, pt)
     _check_null_space(
         s,
         "translated: this image does not fix the depths",
         "it must show a pure translation of the end-effector from the initial pose, large "
         "enough and not along the line of sight",
     )
-    zt, z0 = sol.x[:, 0], sol.x[:, 1]
+    zt, z0 = x[:N], x[N:]
     scale = z0.mean()
     zt, z0 = zt / scale, z0 / scale
     if np.any(z0 <= 0) or np.any(zt <= 0):

@@ -97,7 +97,7 @@ def _largest_eigenvalue(R: np.ndarray, F: np.ndarray, sigma2: np.ndarray) -> flo
         return float(np.linalg.eigvalsh(S)[-1])
 
     lo = float(sigma2.max())
-    hi = float(np.sum(R**2) + np.sum(F**2) + sigma2.sum())  # ≥ |A|_F² ≥ λ_max
+    hi = float(np.sum(R**2) + np.sum(F**2) + sigma2.sum())  # = |A|_F² ≥ λ_max
     lo_eval = lo * (1 + 1e-12) + np.finfo(float).tiny
     if hi <= lo_eval or mu(lo_eval) <= 0:
         return lo_eval
@@ -116,7 +116,8 @@ def null_vector(M: np.ndarray, Q: np.ndarray) -> SeparableSolution:
     p = Q.shape[2]
     rotated = np.einsum("nri,nrk->nik", U, M)  # U_i^T M_i
     F = rotated[:, :p].reshape(-1, M.shape[2])
-    R = rotated[:, p:].reshape(-1, M.shape[2])
+    # only RᵀR matters: its triangular factor (same singular values, k × k) stands in for R
+    R: np.ndarray = np.linalg.qr(rotated[:, p:].reshape(-1, M.shape[2]), mode="r")  # type: ignore[assignment]
     sigma2 = (sigma**2).ravel()
     small: list[tuple[float, np.ndarray]] = []
     for j in range(SMALLEST_COUNT):
