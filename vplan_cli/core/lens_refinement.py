@@ -29,6 +29,7 @@ from vplan_cli.core.refinement import (
     TOLERANCE,
     RefinementReport,
     RigidModel,
+    _check_refinement_memory,
     _Problem,
     _rms,
     initial_model,
@@ -370,6 +371,7 @@ def refine_with_distortion(
     if not np.array_equal(np.asarray(ids), rec.ids):
         msg = "refinement: the ids differ from those of the linear reconstruction"
         raise InputError(msg)
+    _check_refinement_memory(len(ids), len(px))
     start_px = px if start is None else start.images
     rec = with_rotations(rec, start_px)
     maps = {
