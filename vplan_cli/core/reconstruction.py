@@ -274,7 +274,8 @@ def _cyclic_null_vector(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.
     ``B(p)`` (below eq. 21) has, for feature ``k``, ``p_k`` in column ``k`` and
     ``-p_{k+1}`` in column ``k + 1`` (cyclically) of rows ``3k .. 3k+2``: the matrix is
     sparse, its Gram matrix cyclic block-tridiagonal. Inverse subspace iteration with a
-    sparse LU of ``AᵀA + δ I`` (δ = 1e-12 of its mean diagonal) and a Rayleigh–Ritz step on
+    sparse LU of ``AᵀA + δ I`` (δ = 1e-12 of its mean diagonal; through the augmented
+    system, so the condition number is not squared) and a Rayleigh–Ritz step on
     ``A`` itself (an SVD of ``A X``, so the smallest singular values are not squared)
     converges to the same vector as the dense SVD.
 
@@ -282,7 +283,7 @@ def _cyclic_null_vector(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.
         The unit vector ``(zt, z0)`` and the singular values: the largest, then the two
         smallest, descending.
     """
-    from scipy.sparse import csc_matrix, identity
+    from scipy.sparse import bmat, csc_matrix, identity
     from scipy.sparse.linalg import eigsh, splu
 
     N = len(p0)
@@ -294,7 +295,18 @@ def _cyclic_null_vector(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.
     A = csc_matrix((vals, (rows, cols)), shape=(3 * N, 2 * N))
     H = (A.T @ A).tocsc()
     shift = 1e-12 * float(H.diagonal().mean())
-    lu = splu(csc_matrix(H + shift * identity(2 * N, format="csc")))
+    # (AᵀA + δ) y = x through the augmented system [[αI, A], [Aᵀ, -δ/α]] [r; y] = [0; -αx]:
+    # its LU does not square A's condition number (the null vector stays exact to eps·cond).
+    alpha = float(np.sqrt(shift))
+    K = bmat([[alpha * identity(3 * N), A], [A.T, -(shift / alpha) * identity(2 * N)]])
+    lu_aug = splu(csc_matrix(K))
+
+    class _Solver:
+        def solve(self, X: np.ndarray) -> np.ndarray:
+            rhs = np.vstack([np.zeros((3 * N, X.shape[1])), -alpha * X])
+            return np.asarray(lu_aug.solve(rhs)[3 * N :])
+
+    lu = _Solver()
     X = np.linalg.qr(np.random.default_rng(0).normal(size=(2 * N, 3)))[0]
     previous, last = np.inf, np.zeros(2 * N)
     floor = 1e-15 * float(np.sqrt(H.diagonal().max()))
@@ -307,7 +319,9 @@ def _cyclic_null_vector(p0: np.ndarray, pt: np.ndarray) -> tuple[np.ndarray, np.
         if moved <= 1e-11 and abs(s[1] - previous) <= 1e-8 * s[1] + floor:
             break
         previous, last = float(s[1]), x
-    largest = float(np.sqrt(eigsh(H, k=1, which="LA", return_eigenvectors=False)[0]))
+    largest = float(
+        np.sqrt(eigsh(H, k=1, which="LA", v0=np.ones(2 * N), return_eigenvectors=False)[0])
+    )
     return X[:, -1], np.array([largest, s[1], s[2]])
 
 

@@ -1008,7 +1008,7 @@ def _check_refinement_memory(n: int, images: int) -> None:
         DENSE_COPIES * 8.0 * rows * cols,
         f"the refinement of {n} features",
         "its cost grows with the cube of the number of features (a few hundred take "
-        "minutes): refine a subset of the features, or use the linear method (no --refine), "
+        "minutes): refine a subset of the features, or use the linear method alone, "
         "which is linear in the number of features",
     )
 
