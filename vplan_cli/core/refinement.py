@@ -976,16 +976,18 @@ def _least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> Optim
 def _starts(
     px: dict[str, np.ndarray], T: np.ndarray, rec: ProjectiveReconstruction | None
 ) -> list[tuple[str, RigidModel]]:
-    """The competing starts: the best affine model of each depth ordering, and the linear one."""
+    """The competing starts: the linear one and, per metric conic and depth ordering, the best
+    affine model (each conic is a distinct camera; under noise the one that reprojects best
+    before the probe is not always the basin of the lowest cost)."""
     p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
     starts: list[tuple[str, RigidModel]] = []
     affine = affine_models(p)
     by_rms = sorted(range(len(affine)), key=lambda k: _model_rms(affine[k], p))
-    seen_flips: set[int] = set()
+    seen: set[int] = set()
     for k in by_rms:
-        flip = k // len(AFFINE_DISTANCES) % 2
-        if flip not in seen_flips:
-            seen_flips.add(flip)
+        group = k // len(AFFINE_DISTANCES)  # one metric conic and one depth ordering
+        if group not in seen:
+            seen.add(group)
             starts.append(("affine", affine[k]))
     if rec is not None:
         with contextlib.suppress(DegenerateGeometryError):
