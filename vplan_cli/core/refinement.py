@@ -844,8 +844,8 @@ converged: the rest of the way lies inside the parameters' one-sigma confidence 
 FLAT_STATUS = 5
 """``status`` reported for a cost accepted as flat (scipy's own statuses are 1-4)."""
 
-PROBES = 3
-"""Starts probed: the best of each kind (affine factorisation per depth ordering, linear)."""
+FINALISTS = 2
+"""Probed starts (lowest probe cost first) refined to convergence; the lowest final cost wins."""
 
 
 @dataclass(frozen=True)
@@ -1015,6 +1015,39 @@ def _check_refinement_memory(n: int, images: int) -> None:
     )
 
 
+def _converge(
+    problem: _Problem,
+    result: OptimizeResult,
+    probe: int,
+    budget: int,
+    max_evaluations: int | None,
+) -> tuple[OptimizeResult, int, str]:
+    """Refine a probed start to convergence: (result, evaluations spent, message)."""
+    used = 0
+    if probe and result.status == 0:
+        result = _least_squares(problem, result.x, max(budget, 1))
+        used += int(result.nfev)
+    message = str(result.message)
+    if result.status == 0 and max_evaluations is None:
+        # Near-affine views leave a valley (focal length, distance, principal point)
+        # along which the cost falls by ever smaller amounts: accept a cost that no
+        # longer moves, rather than refusing data that the rigid model explains.
+        more = _least_squares(problem, result.x, FLAT_EVALUATIONS)
+        used += int(more.nfev)
+        redundancy = max(len(more.fun) - problem.size, 1)  # residuals - parameters
+        chi2_change = (result.cost - more.cost) / max(float(more.cost), 1e-300) * redundancy
+        if more.status > 0 or chi2_change <= FLAT_CHI2:
+            message = (
+                f"{more.message if more.status > 0 else 'accepted'}: chi-square fell by "
+                f"{chi2_change:.2g} in the last {more.nfev} evaluations (a flat valley of "
+                "weakly observed parameters)"
+            )
+            result = more
+            if more.status <= 0:
+                result.status = FLAT_STATUS
+    return result, used, message
+
+
 def _refine(
     ids: np.ndarray,
     px: dict[str, np.ndarray],
@@ -1023,7 +1056,8 @@ def _refine(
     max_evaluations: int | None,
     linear_refusal: str | None = None,
 ) -> tuple[ProjectiveReconstruction, RefinementReport, RigidModel]:
-    """Probe every start, refine the best to convergence, map back to eq. (10)."""
+    """Probe every start, refine the best few to convergence, keep the lowest cost, map back to
+    eq. (10)."""
     _check_refinement_memory(len(ids), len(px))
     T = skeleton.normalisation
     starts = _starts(px, T, linear)
@@ -1048,29 +1082,20 @@ def _refine(
         probes.append(
             (probe_rms if np.isfinite(probe_rms) else np.inf, kind, problem, result, initial)
         )
-    _, kind, problem, result, initial_rms = min(probes, key=lambda pr: pr[0])
-    used = sum(int(pr[3].nfev) for pr in probes)
-    if probe and result.status == 0:
-        result = _least_squares(problem, result.x, budget - used)
-        used += int(result.nfev)
-    message = str(result.message)
-    if result.status == 0 and max_evaluations is None:
-        # Near-affine views leave a valley (focal length, distance, principal point)
-        # along which the cost falls by ever smaller amounts: accept a cost that no
-        # longer moves, rather than refusing data that the rigid model explains.
-        more = _least_squares(problem, result.x, FLAT_EVALUATIONS)
-        used += int(more.nfev)
-        redundancy = max(len(more.fun) - problem.size, 1)  # residuals - parameters
-        chi2_change = (result.cost - more.cost) / max(float(more.cost), 1e-300) * redundancy
-        if more.status > 0 or chi2_change <= FLAT_CHI2:
-            message = (
-                f"{more.message if more.status > 0 else 'accepted'}: chi-square fell by "
-                f"{chi2_change:.2g} in the last {more.nfev} evaluations (a flat valley of "
-                "weakly observed parameters)"
-            )
-            result = more
-            if more.status <= 0:
-                result.status = FLAT_STATUS
+    used = probed = sum(int(pr[3].nfev) for pr in probes)
+    ranked = sorted(probes, key=lambda pr: pr[0])[: FINALISTS if probe else 1]
+    finals = []
+    for _, kind, problem, result, initial_rms in ranked:
+        # each finalist gets the allowance the single best probe had
+        result, spent, message = _converge(problem, result, probe, budget - probed, max_evaluations)
+        used += spent
+        rms = _rms(problem.image_residuals(problem.unpack(result.x)))
+        finals.append(
+            (rms if np.isfinite(rms) else np.inf, kind, problem, result, initial_rms, message)
+        )
+    # the lowest cost wins (maximum likelihood); among equal costs the better-ranked probe
+    converged = [f for f in finals if f[3].status > 0] or finals
+    _, kind, problem, result, initial_rms, message = min(converged, key=lambda f: f[0])
     model = problem.unpack(result.x)
     final = problem.image_residuals(model)
     final_rms = _rms(final)
