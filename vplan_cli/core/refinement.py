@@ -1084,11 +1084,24 @@ def _refine(
         )
     used = probed = sum(int(pr[3].nfev) for pr in probes)
     ranked = sorted(probes, key=lambda pr: pr[0])[: FINALISTS if probe else 1]
-    finals = []
+    finals: list[tuple[float, str, _Problem, OptimizeResult, float, str]] = []
+    leader_spent = 0
     for _, kind, problem, result, initial_rms in ranked:
-        # each finalist gets the allowance the single best probe had
-        result, spent, message = _converge(problem, result, probe, budget - probed, max_evaluations)
-        used += spent
+        spent = 0
+        if finals and result.status == 0:
+            # the runner-up gets as many evaluations as the leader needed: a basin that is
+            # not lower by then is not pursued (it would crawl along the near-affine valley)
+            result = _least_squares(problem, result.x, max(leader_spent, PROBE_EVALUATIONS))
+            spent = int(result.nfev)
+            used += spent
+            if not result.cost < finals[0][3].cost:
+                continue
+        result, more, message = _converge(
+            problem, result, probe, budget - probed - spent, max_evaluations
+        )
+        used += more
+        if not finals:
+            leader_spent = more
         rms = _rms(problem.image_residuals(problem.unpack(result.x)))
         finals.append(
             (rms if np.isfinite(rms) else np.inf, kind, problem, result, initial_rms, message)
