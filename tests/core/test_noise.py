@@ -179,13 +179,16 @@ def test_a_plan_behind_the_camera_is_refused_naming_step_feature_and_centre() ->
 
 
 def test_the_refinement_keeps_the_start_of_lowest_converged_cost() -> None:
-    """Measured case (benchmarks/bench_noise.py, paper 20 cm / 20 deg, seed 12, σ = 0.5 px):
-    the start that reprojects best before the probe, and the one lowest after it, crawl
-    along the near-affine valley to f ≈ 7e4 px at 3x the cost of the local minimum nearest
-    the true model; the refinement must end in that lower minimum (docs/pitfalls.md)."""
-    from vplan_cli.core import refinement as rf
+    """A measured near-affine case must end in the minimum nearest the truth.
+
+    benchmarks/bench_noise.py, paper 20 cm / 20 deg, seed 12, σ = 0.5 px: the start that
+    reprojects best before the probe, and the one lowest after it, crawl along the
+    near-affine valley to f ≈ 7e4 px at 3x the cost of the local minimum nearest the true
+    model; the refinement must end in that lower minimum (docs/pitfalls.md).
+    """
     from vplan_cli.core.geometry import rotation_matrix
     from vplan_cli.core.reconstruction import checked_images
+    from vplan_cli.core.refinement import RigidModel, local_minimum, usable_images
 
     base = paper_scene()
     rng = np.random.default_rng(1012)
@@ -196,27 +199,23 @@ def test_the_refinement_keeps_the_start_of_lowest_converged_cost() -> None:
     )
     images = {r: uv + rng.normal(0, 0.5, uv.shape) for r, uv in clean.items()}
     maps = as_point_maps(np.arange(1, len(base.model) + 1), images)
-    rec, report = refined_reconstruction(maps, "centroid")
+    rec, report = refined_reconstruction(maps, Center.centroid)
     # the local minimum nearest the truth: Levenberg-Marquardt from the true rigid model
     T = rec.normalisation
     R0, t0 = base.cT0[:3, :3], base.cT0[:3, 3]
     R = base.cT1[:3, :3] @ R0.T
     M = T @ base.K
-    truth = rf.gauged(
-        rf.RigidModel(
-            M=M / M[2, 2],
-            Y=base.model @ R0.T + t0,
-            translation=R0 @ motions.translation,
-            R=R,
-            b=base.cT1[:3, 3] - R @ t0,
-            origin=t0,
-            rotations={"rotated": R0 @ rotation_matrix(motions.rotation) @ R0.T},
-        )
+    truth = RigidModel(
+        M=M / M[2, 2],
+        Y=base.model @ R0.T + t0,
+        translation=R0 @ motions.translation,
+        R=R,
+        b=base.cT1[:3, 3] - R @ t0,
+        origin=t0,
+        rotations={"rotated": R0 @ rotation_matrix(motions.rotation) @ R0.T},
     )
-    ids, _ = checked_images(maps, "centroid")
-    problem = rf._Problem(rf.usable_images(maps, ids), T, truth)
-    nearest = rf._least_squares(problem, problem.pack(truth), 2000)
-    nearest_rms = rf._rms(problem.image_residuals(problem.unpack(nearest.x)))
+    ids, _ = checked_images(maps, Center.centroid)
+    _, nearest_rms = local_minimum(usable_images(maps, ids), T, truth, 2000)
     assert report.final_rms_px <= nearest_rms * 1.01
     uv = plan_reconstruction(rec, sigmas_for(10))[..., :2]
     worst = max(fit_pose(base.K, base.model, im).rms_px for im in uv)

@@ -976,9 +976,12 @@ def _least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> Optim
 def _starts(
     px: dict[str, np.ndarray], T: np.ndarray, rec: ProjectiveReconstruction | None
 ) -> list[tuple[str, RigidModel]]:
-    """The competing starts: the linear one and, per metric conic and depth ordering, the best
-    affine model (each conic is a distinct camera; under noise the one that reprojects best
-    before the probe is not always the basin of the lowest cost)."""
+    """The competing starts: the linear one and the best affine model of each metric conic.
+
+    One per metric conic and depth ordering: each conic is a distinct camera, and under
+    noise the one that reprojects best before the probe is not always the basin of the
+    lowest cost.
+    """
     p = {role: homogeneous(uv) @ T.T for role, uv in px.items()}
     starts: list[tuple[str, RigidModel]] = []
     affine = affine_models(p)
@@ -1048,6 +1051,21 @@ def _converge(
     return result, used, message
 
 
+def local_minimum(
+    px: dict[str, np.ndarray], T: np.ndarray, model: RigidModel, max_evaluations: int
+) -> tuple[RigidModel, float]:
+    """Levenberg–Marquardt from a given rigid model: the local minimum and its RMS (px).
+
+    For checks against ground truth (the minimum nearest the true model).
+    Args: px per role (N, 2) pixels; T the normalisation of the model's w-space.
+    """
+    model = gauged(model)
+    problem = _Problem(px, T, model)
+    result = _least_squares(problem, problem.pack(model), max_evaluations)
+    found = problem.unpack(result.x)
+    return found, _rms(problem.image_residuals(found))
+
+
 def _refine(
     ids: np.ndarray,
     px: dict[str, np.ndarray],
@@ -1056,8 +1074,10 @@ def _refine(
     max_evaluations: int | None,
     linear_refusal: str | None = None,
 ) -> tuple[ProjectiveReconstruction, RefinementReport, RigidModel]:
-    """Probe every start, refine the best few to convergence, keep the lowest cost, map back to
-    eq. (10)."""
+    """Probe every start, refine the best few to convergence, keep the lowest cost.
+
+    The result is mapped back to the parameters of eq. (10).
+    """
     _check_refinement_memory(len(ids), len(px))
     T = skeleton.normalisation
     starts = _starts(px, T, linear)
