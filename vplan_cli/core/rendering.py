@@ -196,6 +196,31 @@ def sample_offsets(supersample: int) -> np.ndarray:
     return np.column_stack([(k + 0.5) / m - 0.5, (perm + 0.5) / m - 0.5])
 
 
+def pixel_shifts(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pixel shifts in [0, 1) of the sample pattern (a Cranley-Patterson rotation),
+    a fixed hash of the absolute pixel indices ``u``, ``v`` (integer arrays).
+
+    Any fixed pattern of ``s^2`` samples is a lattice with a short vector (the n-rooks
+    pattern of :func:`sample_offsets` at ``s = 8``: (5, 3)/64, about 31 degrees): an edge
+    parallel to it sees the samples in rows about 0.17 px apart, the same in every pixel
+    along it, and is rendered up to 0.085 px off its true position. Shifting the pattern
+    by an independent amount in each pixel turns that coherent bias into zero-mean
+    per-pixel noise that averages out along the edge. Deterministic: the same pixel always
+    gets the same shift, whatever window is rendered.
+    """
+    x = (u.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (
+        v.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+    )
+    out = []
+    for salt in (0x165667B19E3779F9, 0x27D4EB2F165667C5):
+        z = x ^ np.uint64(salt)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+        out.append((z >> np.uint64(11)).astype(float) / float(1 << 53))
+    return out[0], out[1]
+
+
 def _coverage(
     view: TagView, u0: int, v0: int, w: int, h: int, supersample: int, lens: Lens | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -221,7 +246,12 @@ def _coverage(
         uu, vv = ideal[:, 0].reshape(h, w), ideal[:, 1].reshape(h, w)
     alpha = np.zeros((h, w))
     value = np.zeros((h, w))
-    for du, dv in sample_offsets(supersample):
+    iu, iv = np.meshgrid(np.arange(u0, u0 + w), np.arange(v0, v0 + h))
+    su, sv = pixel_shifts(iu, iv)
+    for du0, dv0 in sample_offsets(supersample):
+        # the pattern shifted within the pixel, per pixel (see pixel_shifts)
+        du = np.mod(du0 + 0.5 + su, 1.0) - 0.5
+        dv = np.mod(dv0 + 0.5 + sv, 1.0) - 0.5
         if Ju is None:
             us, vs = uu + du, vv + dv
         else:
