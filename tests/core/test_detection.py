@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -104,6 +104,9 @@ def test_degenerate_corners_are_refused() -> None:
     ),
 )
 @settings(max_examples=12, deadline=None)
+# Failed (tag 3: 0.065 px) while the renderer used one sample pattern in every pixel: its
+# side 2 ran along the pattern's lattice vector (5, 3) and was rendered 0.05 px out.
+@example(rotvec=np.array([0.5, -0.25, -0.609375]), shift=np.array([0.0, 0.0, 0.125]))
 def test_detected_centres_match_the_exact_projections(
     rotvec: np.ndarray, shift: np.ndarray
 ) -> None:

@@ -13,8 +13,10 @@ from scipy.spatial.transform import Rotation
 from vplan_cli.core.geometry import project, transform
 from vplan_cli.core.rendering import (
     TagModel,
+    TagView,
     apply_homography,
     render_tags,
+    pixel_shifts,
     robot_through_poses,
     sample_offsets,
     sensor_image,
@@ -100,6 +102,35 @@ def test_sample_offsets_are_n_rooks() -> None:
         assert len(np.unique(offsets[:, 0])) == s * s
         assert len(np.unique(offsets[:, 1])) == s * s
         assert np.all(np.abs(offsets) < 0.5)
+
+
+def test_edges_along_the_sample_lattice_are_rendered_where_they_are() -> None:
+    """A square whose sides run along the 8x8 n-rooks pattern's short lattice vector (5, 3):
+    with the same pattern in every pixel its area was off by up to 0.075 px per unit of the
+    side length (the edges rendered that far out); the per-pixel shifts remove it."""
+    from vplan_cli.core.rendering import _coverage
+
+    angle, side = math.atan2(3.0, 5.0), 60.0
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        c, s = math.cos(angle) * side, math.sin(angle) * side
+        t = np.array([40.0, 20.0]) + rng.uniform(0.0, 1.0, 2)
+        H = np.array([[c, -s, t[0]], [s, c, t[1]], [0.0, 0.0, 1.0]])
+        view = TagView(id=0, pattern=np.zeros((1, 1)), H=H, depth=1.0)
+        alpha, _ = _coverage(view, 0, 0, 120, 120, 8)
+        # the mean outward offset of the two sides along the lattice vector (px)
+        assert abs(alpha.sum() - side * side) / (2 * side) < 0.01
+
+
+def test_pixel_shifts_are_uniform_fixed_per_pixel_and_independent_of_the_window() -> None:
+    u, v = np.meshgrid(np.arange(300), np.arange(200))
+    su, sv = pixel_shifts(u, v)
+    assert np.all((su >= 0) & (su < 1)) and np.all((sv >= 0) & (sv < 1))
+    assert abs(su.mean() - 0.5) < 0.01 and abs(su.std() - math.sqrt(1 / 12)) < 0.01
+    assert abs(np.corrcoef(su.ravel(), sv.ravel())[0, 1]) < 0.02
+    assert abs(np.corrcoef(su[:, 1:].ravel(), su[:, :-1].ravel())[0, 1]) < 0.02
+    part = pixel_shifts(u[50:60, 70:90], v[50:60, 70:90])
+    assert np.array_equal(part[0], su[50:60, 70:90]) and np.array_equal(part[1], sv[50:60, 70:90])
 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 17.0, 45.0])
