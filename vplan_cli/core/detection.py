@@ -60,6 +60,12 @@ STEP_FIT_BELOW_PX = 4.0
 points from the blurred-step fit: there the levels read at the cell centres are not
 plateaus. Wider cells keep the area rule, exact for any symmetric blur."""
 
+NEIGHBOUR_EDGES = True
+"""The blurred-step fit models the blur of the two neighbouring edges (border to data
+bit one cell inward, quiet zone to its surround one cell outward): at 70 degrees of tilt
+(cells 2-3 px across) leaving them out put the edge points 0.05..0.1 px off where a
+neighbouring data bit is white."""
+
 EDGE_MAX_SHIFT_CELLS = 1.0
 """A refined corner further than this from the detector's (in cells, at least 1.5 px) means
 a side locked on to something else: the refinement failed."""
@@ -166,7 +172,7 @@ def _aruco_detector(refinement: Refinement, settings: DetectorSettings) -> cv2.a
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = {
-        "edges": cv2.aruco.CORNER_REFINE_SUBPIX,
+        "edges": cv2.aruco.CORNER_REFINE_NONE,
         "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
         "apriltag": cv2.aruco.CORNER_REFINE_APRILTAG,
         "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
@@ -395,20 +401,45 @@ def _fit_blurred_step(
     ).reshape(s.shape)
     lo, hi = float(np.percentile(values, 5)), float(np.percentile(values, 95))
     x = tc - 0.5
+    # The neighbouring edges one cell inward (border to data bit) and one cell outward
+    # (quiet zone to whatever lies beyond) at their positions along each profile, with the
+    # levels beyond them read at the next cells' centres: on cells of a few pixels their
+    # blur reaches this edge's profiles and the plateau levels (see NEIGHBOUR_EDGES).
+    bt = base[keep]
+    near = []
+    for offset, level_at in ((-cell, -1.5 * cell), (cell, 1.5 * cell)):
+        at = _map(H, bt + offset * outward) - on_edge
+        far = _map(H, bt + level_at * outward)
+        inside_far = (far[:, 0] >= 0) & (far[:, 0] <= image.shape[1] - 1)
+        inside_far &= (far[:, 1] >= 0) & (far[:, 1] <= image.shape[0] - 1)
+        level = map_coordinates(image, [far[:, 1], far[:, 0]], order=1, mode="nearest")
+        near.append((np.einsum("ij,ij->i", at, direction)[:, None], level[:, None], inside_far))
+    (s_in, l_in, ok_in), (s_out, l_out, ok_out) = near
+    use_in = (ok_in[:, None] & NEIGHBOUR_EDGES).astype(float)
+    use_out = (ok_out[:, None] & NEIGHBOUR_EDGES).astype(float)
+
+    def neighbours(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Added intensity of the neighbouring edges and its derivatives by black, contrast
+        (sigma's is left out: a small term's small derivative)."""
+        a_in = use_in * (1.0 - ndtr((s - s_in) / p[4]))
+        a_out = use_out * ndtr((s - s_out) / p[4])
+        add = a_in * (l_in - p[2]) + a_out * (l_out - p[2] - p[3])
+        return add, -a_in - a_out, -a_out
 
     def residuals(p: np.ndarray) -> np.ndarray:
         e = p[0] + p[1] * x
-        model = p[2] + p[3] * ndtr((s - e[:, None]) / p[4])
+        model = p[2] + p[3] * ndtr((s - e[:, None]) / p[4]) + neighbours(p)[0]
         return np.asarray((model - values).ravel())
 
     def jacobian(p: np.ndarray) -> np.ndarray:
         z = (s - (p[0] + p[1] * x)[:, None]) / p[4]
         slope = p[3] * np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi) / p[4]
+        _, d_black, d_contrast = neighbours(p)
         J = np.empty((z.size, 5))
         J[:, 0] = -slope.ravel()
         J[:, 1] = -(slope * x[:, None]).ravel()
-        J[:, 2] = 1.0
-        J[:, 3] = ndtr(z).ravel()
+        J[:, 2] = 1.0 + d_black.ravel()
+        J[:, 3] = (ndtr(z) + d_contrast).ravel()
         J[:, 4] = -(slope * z).ravel()
         return J
 
@@ -429,7 +460,11 @@ def _fit_blurred_step(
     prof = map_coordinates(
         image, [upts[..., 1].ravel(), upts[..., 0].ravel()], order=1, mode="nearest"
     ).reshape(u.shape)
-    frac = (prof - fit.x[2]) / fit.x[3]
+    p = fit.x
+    a_in = use_in * (1.0 - ndtr((u - s_in) / p[4]))
+    a_out = use_out * ndtr((u - s_out) / p[4])
+    prof = prof - a_in * (l_in - p[2]) - a_out * (l_out - p[2] - p[3])
+    frac = (prof - p[2]) / p[3]
     area = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * (u[:, 1] - u[:, 0]) / 2
     edge = u[:, -1] - area
     return np.asarray(on_edge + edge[:, None] * direction)
@@ -457,7 +492,7 @@ def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return centre, normal, rms
 
 
-def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 3) -> EdgeFit:
+def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) -> EdgeFit:
     """Corners of the black square refined as intersections of lines fitted to its sides.
 
     The sides are straight in the image (a homography maps lines to lines), so a line fit
@@ -477,7 +512,8 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 3) 
     image = np.asarray(grey, dtype=float)
     start = np.asarray(corners, dtype=float)
     quad = start.copy()
-    for final in [False] * (iterations - 1) + [True]:
+    for k in range(iterations):
+        final = k == iterations - 1
         try:
             H = square_homography(quad)
         except DegenerateGeometryError:
