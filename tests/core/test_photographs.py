@@ -3,8 +3,8 @@
 The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
 (pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
 default settings (``benchmarks/bench_markers.py --photos``): 103 of the 110 reference tags
-found, 70 of the 72 that are at least 20 px wide; centres within median 0.09 px, p90 0.52 px,
-max 1.06 px of AprilTag 3's; 11 tags flagged unrefined.
+found, 70 of the 72 that are at least 20 px wide; centres within median 0.09 px, p90 0.44 px,
+max 1.06 px of AprilTag 3's; 8 tags flagged unrefined.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def test_centres_agree_with_apriltag3() -> None:
     errors = np.array([d for _, q, d in _matches() if q is not None])
     assert errors.size >= 103
     assert np.median(errors) < 0.15
-    assert np.percentile(errors, 90) < 0.55
+    assert np.percentile(errors, 90) < 0.45  # measured 0.44, the goal
     refined = np.array([d for _, q, d in _matches() if q is not None and q.failure is None])
     assert refined.max() < 1.1  # measured 1.06 (dt_rotation_-70); the goal 0.8 is not met
 
@@ -142,7 +142,7 @@ def test_reference_conversion_matches_apriltag3_on_a_render() -> None:
     assert np.allclose(np.mean(offsets, axis=0), 0.5, atol=0.06), offsets
 
 
-@pytest.mark.parametrize("tilt_deg", [40, 55, 65])
+@pytest.mark.parametrize("tilt_deg", [40, 55, 65, 70])
 def test_centres_under_foreshortening(tilt_deg: int) -> None:
     """Tags tilted away from the camera, 0.7 px blur, 2 grey levels of noise."""
     K = np.array([[900.0, 0.0, 320.4], [0.0, 900.0, 239.6], [0.0, 0.0, 1.0]])
@@ -166,7 +166,8 @@ def test_centres_under_foreshortening(tilt_deg: int) -> None:
         april = detect_tags(image, Refinement.apriltag)
         if 5 in april.corners:
             corrected.append(april.centres()[5] - truth)
-    # Measured (6 draws per tilt): max 0.009 px at 40, 0.042 px at 55, 0.035 px at 65 degrees.
+    # Measured (these 4 draws per tilt): max 0.023 px at 40, 0.022 at 55, 0.019 at 65, 0.096 at
+    # 70 degrees (8 draws: 0.023, 0.022, 0.040, 0.096; benchmarks/bench_markers.py --photos).
     assert max(errors) < 0.1
     # OpenCV's apriltag refinement is +0.5 px off before the correction; after it, unbiased
     # to within its own scatter (about 0.1 px RMS).
