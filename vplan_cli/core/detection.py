@@ -66,9 +66,11 @@ bit one cell inward, quiet zone to its surround one cell outward): at 70 degrees
 (cells 2-3 px across) leaving them out put the edge points 0.05..0.1 px off where a
 neighbouring data bit is white."""
 
-EDGE_MAX_SHIFT_CELLS = 1.0
+EDGE_MAX_SHIFT_CELLS = 2.0
 """A refined corner further than this from the detector's (in cells, at least 1.5 px) means
-a side locked on to something else: the refinement failed."""
+a side locked on to something else: the refinement failed. Two cells, not one: the raw
+quads of real photographs put a corner one to two cells off on tags turned 60..70 degrees
+(3 of the 11 flagged tags of the photographs then refine well: p90 0.455 -> 0.44 px)."""
 
 EDGE_MAX_RMS_CELLS = 0.15
 """Edge points further from their fitted line than this RMS (in cells, at least 0.3 px):
@@ -204,7 +206,9 @@ def find_tags(
     Args:
         grey: (H, W) uint8 image.
         refinement: ``edges`` (default): lines fitted to sub-pixel points of the black
-            square's four sides, corners at their intersections (:func:`refine_by_edges`);
+            square's four sides, corners at their intersections (:func:`refine_by_edges`),
+            started from the detector's raw quad (cornerSubPix moved the corners of small
+            foreshortened tags 1.3 px off, beyond the refinement's reach);
             otherwise OpenCV's corner refinement alone (``subpix`` is cornerSubPix,
             ``apriltag`` is corrected by :data:`APRILTAG_REFINE_OFFSET`).
         settings: the detector's parameters.
