@@ -119,9 +119,9 @@ def test_detected_centres_match_the_exact_projections(
         assert np.abs(found.corners[view.id] - view.black_corners(1)).max() < 0.15
         centre = apply_homography(view.H, np.array([[5.0, 5.0]]))[0]
         errors.append(np.linalg.norm(found.centres()[view.id] - centre))
-    # Measured over 40 random views (160 tags): centre RMS 0.007 px, p99 0.020 px, max
-    # 0.031 px (one hypothesis case 0.038 px, an in-plane turn aliasing the edges); corners
-    # p99 0.028 px, max 0.081 px.
+    # Measured over 100 random views (400 tags, per-pixel-shifted render samples): largest
+    # centre error per view median 0.011 px, max 0.029 px. Before the shifts, edges near 31
+    # degrees (the sample lattice's direction) were rendered up to 0.085 px off (the @example).
     assert max(errors) < 0.06
     assert np.sqrt(np.mean(np.square(errors))) < 0.03
 
