@@ -72,6 +72,10 @@ a side locked on to something else: the refinement failed. Two cells, not one: t
 quads of real photographs put a corner one to two cells off on tags turned 60..70 degrees
 (3 of the 11 flagged tags of the photographs then refine well: p90 0.455 -> 0.44 px)."""
 
+EDGE_SETTLED_PX = 0.01
+"""Sampling passes of :func:`refine_by_edges` stop (with the final pass) once no corner
+moved more than this (px) in a pass."""
+
 EDGE_MAX_RMS_CELLS = 0.15
 """Edge points further from their fitted line than this RMS (in cells, at least 0.3 px):
 the side is not a straight edge (occlusion, glare)."""
@@ -506,7 +510,7 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
     Args:
         grey: (H, W) image.
         corners: (4, 2) initial corners, good to about half a pixel.
-        iterations: sampling passes.
+        iterations: sampling passes at most (fewer once the corners settle).
 
     Returns:
         The refined corners, or the input corners with the reason the refinement failed
@@ -516,8 +520,9 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
     image = np.asarray(grey, dtype=float)
     start = np.asarray(corners, dtype=float)
     quad = start.copy()
+    settled = False
     for k in range(iterations):
-        final = k == iterations - 1
+        final = k == iterations - 1 or settled
         try:
             H = square_homography(quad)
         except DegenerateGeometryError:
@@ -547,7 +552,10 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
         shift = float(np.linalg.norm(new - start, axis=1).max())
         if shift > max(EDGE_MAX_SHIFT_CELLS * cell, 1.5):
             return EdgeFit(start, f"a corner moved {shift:.1f} px from the detector's")
+        settled = float(np.abs(new - quad).max()) < EDGE_SETTLED_PX
         quad = new
+        if final:
+            break
     return EdgeFit(quad)
 
 
