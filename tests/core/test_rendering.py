@@ -125,12 +125,15 @@ def test_edges_along_the_sample_lattice_are_rendered_where_they_are() -> None:
 def test_pixel_shifts_are_uniform_fixed_per_pixel_and_independent_of_the_window() -> None:
     u, v = np.meshgrid(np.arange(300), np.arange(200))
     su, sv = pixel_shifts(u, v)
-    assert np.all((su >= 0) & (su < 1)) and np.all((sv >= 0) & (sv < 1))
-    assert abs(su.mean() - 0.5) < 0.01 and abs(su.std() - math.sqrt(1 / 12)) < 0.01
+    assert np.all((su >= 0) & (su < 1))
+    assert np.all((sv >= 0) & (sv < 1))
+    assert abs(su.mean() - 0.5) < 0.01
+    assert abs(su.std() - math.sqrt(1 / 12)) < 0.01
     assert abs(np.corrcoef(su.ravel(), sv.ravel())[0, 1]) < 0.02
     assert abs(np.corrcoef(su[:, 1:].ravel(), su[:, :-1].ravel())[0, 1]) < 0.02
     part = pixel_shifts(u[50:60, 70:90], v[50:60, 70:90])
-    assert np.array_equal(part[0], su[50:60, 70:90]) and np.array_equal(part[1], sv[50:60, 70:90])
+    assert np.array_equal(part[0], su[50:60, 70:90])
+    assert np.array_equal(part[1], sv[50:60, 70:90])
 
 
 @pytest.mark.parametrize("angle_deg", [0.0, 17.0, 45.0])

@@ -427,8 +427,10 @@ def _fit_blurred_step(
     use_out = (ok_out[:, None] & NEIGHBOUR_EDGES).astype(float)
 
     def neighbours(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Added intensity of the neighbouring edges and its derivatives by black, contrast
-        (sigma's is left out: a small term's small derivative)."""
+        """Added intensity of the neighbouring edges, its derivatives by black and contrast.
+
+        The derivative by sigma is left out: a small term's small derivative.
+        """
         a_in = use_in * (1.0 - ndtr((s - s_in) / p[4]))
         a_out = use_out * ndtr((s - s_out) / p[4])
         add = a_in * (l_in - p[2]) + a_out * (l_out - p[2] - p[3])
