@@ -105,9 +105,11 @@ def test_sample_offsets_are_n_rooks() -> None:
 
 
 def test_edges_along_the_sample_lattice_are_rendered_where_they_are() -> None:
-    """A square whose sides run along the 8x8 n-rooks pattern's short lattice vector (5, 3):
-    with the same pattern in every pixel its area was off by up to 0.075 px per unit of the
-    side length (the edges rendered that far out); the per-pixel shifts remove it."""
+    """A square whose sides run along the 8x8 n-rooks pattern's short lattice vector (5, 3).
+
+    With the same pattern in every pixel its area was off by up to 0.075 px per unit of the
+    side length (the edges rendered that far out); the per-pixel shifts remove it.
+    """
     from vplan_cli.core.rendering import _coverage
 
     angle, side = math.atan2(3.0, 5.0), 60.0

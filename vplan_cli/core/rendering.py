@@ -197,9 +197,9 @@ def sample_offsets(supersample: int) -> np.ndarray:
 
 
 def pixel_shifts(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-pixel shifts in [0, 1) of the sample pattern (a Cranley-Patterson rotation),
-    a fixed hash of the absolute pixel indices ``u``, ``v`` (integer arrays).
+    """Per-pixel shifts in [0, 1) of the sample pattern (a Cranley-Patterson rotation).
 
+    A fixed hash of the absolute pixel indices ``u``, ``v`` (integer arrays).
     Any fixed pattern of ``s^2`` samples is a lattice with a short vector (the n-rooks
     pattern of :func:`sample_offsets` at ``s = 8``: (5, 3)/64, about 31 degrees): an edge
     parallel to it sees the samples in rows about 0.17 px apart, the same in every pixel
