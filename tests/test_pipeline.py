@@ -108,6 +108,14 @@ def test_reconstruct_refined_records_its_report(scene: Scene) -> None:
     assert refined.refinement.final_rms_px <= refined.refinement.initial_rms_px
 
 
+def test_reconstruct_takes_the_centre_by_name(scene: Scene) -> None:
+    """A centre given as its string (as in the README example) works for both methods."""
+    features = pipeline.simulate(scene, 0.3, 1).features
+    for refine in (False, True):
+        params = pipeline.reconstruct(features, "centroid", refine=refine)  # type: ignore[arg-type]  # the name, not the enum, on purpose
+        assert params.center == Center.centroid
+
+
 def test_reconstruct_names_the_missing_image(scene: Scene) -> None:
     features = pipeline.simulate(scene).features
     features = features.model_copy(

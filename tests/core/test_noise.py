@@ -21,6 +21,7 @@ from vplan_cli.core.simulation import (
     simulate_images,
 )
 from vplan_cli.errors import ConditioningError, DegenerateGeometryError
+from vplan_cli.io.params import Params
 
 
 def paper_20_20(seed: int) -> TrueScene:
@@ -64,6 +65,15 @@ def test_the_refinement_starts_where_the_linear_method_refuses() -> None:
     uv = plan_reconstruction(rec, sigmas_for(10))[..., :2]
     worst = max(fit_pose(scene.K, scene.model, im).rms_px for im in uv)
     assert worst < 6.0
+
+
+def test_an_affine_start_keeps_the_centre_as_the_enum() -> None:
+    """The centre given by name reaches the params model as :class:`Center` (strict model)."""
+    images = noisy(paper_20_20(9), 0.5, 9)
+    rec, report = refined_reconstruction(images, "centroid")  # type: ignore[arg-type]  # by name, on purpose
+    assert report.start == "affine"
+    assert rec.center is Center.centroid
+    Params.of(rec)  # the strict params model takes it
 
 
 def test_genuinely_degenerate_images_are_still_refused_by_the_refinement() -> None:

@@ -1220,6 +1220,7 @@ def refined_reconstruction(
         InputError, DegenerateGeometryError: bad or degenerate images.
         StageError: no convergence.
     """
+    center = Center(center)  # a plain string names the same centre
     ids, needed = checked_images(images, center)
     px = usable_images(images, ids)
     linear: ProjectiveReconstruction | None = None

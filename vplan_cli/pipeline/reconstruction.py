@@ -49,6 +49,7 @@ def reconstruct(
             constrain.
         StageError: the refinement did not converge.
     """
+    center = Center(center)  # a plain string names the same centre
     images = {role: img.as_dict() for role, img in features.roles().items()}
     lens = None if features.camera is None else features.camera.lens()
     if distortion is not None and not refine:
