@@ -80,6 +80,16 @@ def restore(old: dict[int, Any]) -> None:
         signal.signal(sig, handler)
 
 
+def ignore(old: dict[int, Any]) -> None:
+    """Ignore SIGINT and SIGTERM from now on (a program whose command has finished).
+
+    Its outputs are committed and its exit code is decided; a signal during interpreter
+    finalisation would otherwise kill it the default way (no line, no exit code of ours).
+    """
+    for sig in old:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def reset() -> None:
     """Forget a received signal (tests run several commands in one process)."""
     global _received, _raised

@@ -51,9 +51,12 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         _interrupted(argv is None)
     finally:
-        interrupts.restore(old)
-    if interrupts.received() is not None:  # swallowed on its way up
-        _interrupted(argv is None)
+        if argv is None:  # a program: finished, only finalisation is left
+            interrupts.ignore(old)
+        else:  # in-process (tests, the Python API): the caller goes on running
+            interrupts.restore(old)
+        if interrupts.received() is not None:  # swallowed on its way up
+            _interrupted(argv is None)
 
 
 def _run(argv: list[str] | None) -> None:
