@@ -45,7 +45,10 @@ def test_signals_at_random_moments_leave_the_old_files(tmp_path: Path) -> None:
     old_run = tmp_path / "old"
     old_run.mkdir()
     servo = ["servo", tmp_path / "t.csv", "--scene", PAPER_SCENE]
-    _vplan(*servo, "--out", old_run / "run.mcap", "--summary", old_run / "s.json")
+    # the earlier run followed another plan, so that a finished job's outputs differ from it
+    _vplan("plan", tmp_path / "p.json", "--points", 3, "--out", tmp_path / "t_old.csv")
+    old_servo = ["servo", tmp_path / "t_old.csv", "--scene", PAPER_SCENE]
+    _vplan(*old_servo, "--out", old_run / "run.mcap", "--summary", old_run / "s.json")
     jobs = []
     for k, sig in enumerate([signal.SIGTERM, signal.SIGINT, signal.SIGTERM, signal.SIGINT]):
         work = tmp_path / f"job{k}"
