@@ -20,16 +20,16 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.optimize import OptimizeResult, least_squares
+from scipy.optimize import OptimizeResult
 
 from vplan_cli.core.geometry import homogeneous
 from vplan_cli.core.lens import DistortionTerms, Lens, radial_lens
 from vplan_cli.core.reconstruction import Center, ProjectiveReconstruction, rotation_estimate
 from vplan_cli.core.refinement import (
-    TOLERANCE,
     RefinementReport,
     RigidModel,
     _check_refinement_memory,
+    _least_squares,
     _Problem,
     _rms,
     initial_model,
@@ -163,21 +163,6 @@ def with_rotations(
     return replace(rec, rotations=rotations)
 
 
-def _solve(problem: _LensProblem, x0: np.ndarray, budget: int) -> OptimizeResult:
-    with np.errstate(all="ignore"):
-        return least_squares(
-            problem.residuals,
-            x0,
-            jac=problem.jacobian,
-            method="lm",
-            x_scale="jac",
-            ftol=TOLERANCE,
-            xtol=TOLERANCE,
-            gtol=TOLERANCE,
-            max_nfev=budget,
-        )
-
-
 def _best_start(
     px: dict[str, np.ndarray],
     T: np.ndarray,
@@ -196,28 +181,28 @@ def _best_start(
     (rigid models of points undistorted by guessed lenses, with those lenses' k).
     """
     terms = problem.terms
-    results = [_solve(problem, problem.pack_lens(model0, k_start), budget)]
+    results = [_least_squares(problem, problem.pack_lens(model0, k_start), budget)]
     budget = min(budget, ALTERNATIVE_BUDGET)
     for model, k in extra or []:
-        results.append(_solve(problem, problem.pack_lens(model, k), budget))
+        results.append(_least_squares(problem, problem.pack_lens(model, k), budget))
     if np.any(k_start):
-        results.append(_solve(problem, problem.pack_lens(model0, np.zeros(terms)), budget))
+        results.append(_least_squares(problem, problem.pack_lens(model0, np.zeros(terms)), budget))
     for k1 in K1_STARTS:
         k = np.zeros(terms)
         k[0] = k1
-        results.append(_solve(problem, problem.pack_lens(model0, k), budget))
+        results.append(_least_squares(problem, problem.pack_lens(model0, k), budget))
     for pinhole_first in (True, False):
         model = model0
         if pinhole_first:
             pin = _LensProblem(px, T, model0, 0)
-            model = pin.unpack(_solve(pin, pin.pack_lens(model0, np.zeros(0)), budget).x)
+            model = pin.unpack(_least_squares(pin, pin.pack_lens(model0, np.zeros(0)), budget).x)
         first = _LensProblem(px, T, model0, 1)
-        r1 = _solve(first, first.pack_lens(model, np.zeros(1)), budget)
+        r1 = _least_squares(first, first.pack_lens(model, np.zeros(1)), budget)
         if terms == 1:
             results.append(r1)
             continue
         k = np.array([r1.x[first.i_k][0], 0.0])
-        results.append(_solve(problem, problem.pack_lens(first.unpack(r1.x), k), budget))
+        results.append(_least_squares(problem, problem.pack_lens(first.unpack(r1.x), k), budget))
     ok = [r for r in results if r.status > 0 and np.isfinite(r.cost)]
     return min(ok, key=lambda r: float(r.cost)) if ok else results[0]
 
