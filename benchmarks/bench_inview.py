@@ -11,7 +11,7 @@ Two families of random scenes, both with the start and end images inside the ima
 
 For every scene whose default plan (centroid, synchronous, ``--points``) leaves: the
 brute force of tests/inview_scenes.py (true poses, 125 centres on a 1 m cube about the
-fixture, synchronous / rotate-first / translate-first) and ``plan_in_view``. Reported:
+fixture, synchronous / rotate-first / translate-first) and ``plan_reconstruction_in_view``. Reported:
 how often the default leaves, how often the brute force and the search find a plan,
 the search's success rate where the brute force succeeds (goal >= 95 %), plans returned
 that leave the image (goal 0), the largest rigidity residual of returned plans (pose
@@ -52,7 +52,11 @@ from tests.scenes import fit_pose
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
-from vplan_cli.core.visibility import ImageRectangle, plan_in_view, visibility_of
+from vplan_cli.core.visibility import (
+    ImageRectangle,
+    plan_reconstruction_in_view,
+    visibility_of,
+)
 from vplan_cli.errors import StageError, VplanError
 
 
@@ -70,12 +74,6 @@ class Tally:
     times_ms: list[float] = field(default_factory=list)
     cpu_ms: list[float] = field(default_factory=list)
     misses: list[str] = field(default_factory=list)
-
-
-def _rotations(rec: object) -> dict[str, np.ndarray]:
-    T = rec.normalisation  # type: ignore[attr-defined]
-    T_inv = np.linalg.inv(T)
-    return {k: T_inv @ v.G @ T for k, v in rec.rotations.items()}  # type: ignore[attr-defined]
 
 
 def run_one(
@@ -107,19 +105,7 @@ def run_one(
     tally.brute += brute
     start, cpu = time.perf_counter(), time.process_time()
     try:
-        result = plan_in_view(
-            rec.G01,
-            rec.g0,
-            rec.g01,
-            rec.initial_points,
-            rec.initial_depths,
-            sigmas,
-            rec.normalisation,
-            rec.desired_points,
-            rect,
-            _rotations(rec),
-            rec.ids,
-        )
+        result = plan_reconstruction_in_view(rec, sigmas, rect)
     except StageError as err:
         tally.times_ms.append(1e3 * (time.perf_counter() - start))
         tally.cpu_ms.append(1e3 * (time.process_time() - cpu))

@@ -22,16 +22,15 @@ import json
 from pathlib import Path
 
 import numpy as np
-import roboticstoolbox as rtb
 from scipy.spatial.transform import Rotation
-from spatialmath import SE3
 
 from vplan_cli.core.geometry import invert, transform
+from vplan_cli.core.kinematics import puma560_model
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
-from vplan_cli.core.rendering import PUMA560_PEDESTAL_M, robot_through_poses
+from vplan_cli.core.rendering import robot_through_poses
 from vplan_cli.core.simulation import as_point_maps, learning_poses, simulate_images
-from vplan_cli.core.visibility import ImageRectangle, plan_in_view
+from vplan_cli.core.visibility import ImageRectangle, plan_reconstruction_in_view
 from vplan_cli.errors import VplanError
 from vplan_cli.io.scene import Scene, learning_motions
 
@@ -65,8 +64,7 @@ def pose(T: np.ndarray) -> dict[str, list[float] | list[list[float]]]:
     return {"translation": T[:3, 3].tolist(), "rotation": T[:3, :3].tolist()}
 
 
-puma = rtb.models.DH.Puma560()
-puma.base = SE3(0, 0, -PUMA560_PEDESTAL_M)
+puma = puma560_model()
 q_base = np.asarray(scene0.robot.q_initial)
 centroid = model.mean(axis=0)
 rng = np.random.default_rng(12)
@@ -107,19 +105,8 @@ for draw in range(20000):  # noqa: B007 (the draw is reported)
         default = plan_reconstruction(rec, sigmas)
         if inside(default[..., :2], -DEFAULT_OUT_PX):
             continue
-        T_inv = np.linalg.inv(rec.normalisation)
-        rotations = {k: T_inv @ v.G @ rec.normalisation for k, v in rec.rotations.items()}
-        kept = plan_in_view(
-            rec.G01,
-            rec.g0,
-            rec.g01,
-            rec.initial_points,
-            rec.initial_depths,
-            sigmas,
-            rec.normalisation,
-            rec.desired_points,
-            ImageRectangle(WIDTH, HEIGHT, PLAN_MARGIN_PX),
-            rotations,
+        kept = plan_reconstruction_in_view(
+            rec, sigmas, ImageRectangle(WIDTH, HEIGHT, PLAN_MARGIN_PX)
         )
         robot_through_poses(q0, poses, limits)
     except VplanError:

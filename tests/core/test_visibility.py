@@ -21,7 +21,7 @@ from tests.inview_scenes import (
     true_plan_images,
 )
 from tests.scenes import TrueScene, fit_pose, fixed_scene, true_scenes
-from vplan_cli.core.planning import plan_reconstruction, sigmas_for
+from vplan_cli.core.planning import plan_arrays, plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import Center, ProjectiveReconstruction, reconstruct
 from vplan_cli.core.refinement import refine_reconstruction, usable_images
 from vplan_cli.core.visibility import (
@@ -35,8 +35,9 @@ from vplan_cli.core.visibility import (
     ViaPose,
     _affine_plan,
     _planned,
+    _Problem,
     _problem,
-    plan_in_view,
+    plan_reconstruction_in_view,
     visibility_of,
 )
 from vplan_cli.errors import InputError, StageError
@@ -50,27 +51,20 @@ SETTINGS = settings(
 )
 
 
-def _rotations(rec: ProjectiveReconstruction) -> dict[str, np.ndarray]:
-    T, T_inv = rec.normalisation, np.linalg.inv(rec.normalisation)
-    return {role: T_inv @ est.G @ T for role, est in rec.rotations.items()}
-
-
 def _plan(
     rec: ProjectiveReconstruction, rect: ImageRectangle, points: int = POINTS
 ) -> KeptInViewPlan:
-    return plan_in_view(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas_for(points),
-        rec.normalisation,
-        rec.desired_points,
-        rect,
-        _rotations(rec),
-        rec.ids,
-    )
+    return plan_reconstruction_in_view(rec, sigmas_for(points), rect)
+
+
+def _fixed_problem(
+    sigmas: np.ndarray, rotations: bool = True
+) -> tuple[TrueScene, ProjectiveReconstruction, _Problem]:
+    """The fixed scene about the origin centre, and its plan problem (learning rotations or none)."""
+    scene = fixed_scene()
+    rec = reconstruct(scene.image_dicts(), Center.origin)
+    prob = _problem(plan_arrays(rec), sigmas, rec.pixel_rotations() if rotations else {})
+    return scene, rec, prob
 
 
 def _assert_in_view(planned: np.ndarray, rect: ImageRectangle) -> None:
@@ -160,19 +154,7 @@ def test_the_margin_is_kept(scene: TrueScene, pad: float, margin: float) -> None
 @pytest.mark.parametrize("timing", TIMINGS, ids=lambda t: t.name)
 def test_every_timing_and_centre_is_rigid(timing: Timing) -> None:
     """Any centre and any pair of profiles is a rigid motion at every waypoint (eq. 14, 17)."""
-    scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), Center.origin)
-    prob = _problem(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas_for(8),
-        rec.normalisation,
-        rec.desired_points,
-        _rotations(rec),
-    )
+    scene, rec, prob = _fixed_problem(sigmas_for(8))
     A, B = _affine_plan(prob, timing, None)
     rng = np.random.default_rng(3)
     for centre in (rec.g0, rec.g0 * 0.7 + rng.normal(scale=50, size=3)):
@@ -184,19 +166,7 @@ def test_every_timing_and_centre_is_rigid(timing: Timing) -> None:
 )
 def test_via_poses_are_rigid(via: ViaPose) -> None:
     """Products of powers of G01, G0r, G0r2 are conjugates of rotations: both legs are rigid."""
-    scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), Center.origin)
-    prob = _problem(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas_for(8),
-        rec.normalisation,
-        rec.desired_points,
-        _rotations(rec),
-    )
+    scene, rec, prob = _fixed_problem(sigmas_for(8))
     for timing in (SYNCHRONOUS, ROTATE_FIRST):
         A, B = _affine_plan(prob, timing, via)
         _assert_rigid_and_exact(scene, _planned(prob, A, B, rec.g0))
@@ -204,20 +174,8 @@ def test_via_poses_are_rigid(via: ViaPose) -> None:
 
 def test_the_timings_match_the_true_motion() -> None:
     """Rotate-first about a centre is the true rigid motion that turns about it, then moves."""
-    scene = fixed_scene()
-    rec = reconstruct(scene.image_dicts(), Center.origin)
     sigmas = sigmas_for(6)
-    prob = _problem(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas,
-        rec.normalisation,
-        rec.desired_points,
-        {},
-    )
+    scene, _, prob = _fixed_problem(sigmas, rotations=False)
     local = np.array([[0.05, -0.2, 0.1]])
     X = scene.cT0[:3, :3] @ local[0] + scene.cT0[:3, 3]
     z_scale = np.mean((scene.model @ scene.cT0[:3, :3].T + scene.cT0[:3, 3])[:, 2])

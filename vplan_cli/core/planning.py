@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from itertools import pairwise
+from typing import TypedDict
 
 import numpy as np
 
@@ -144,20 +145,37 @@ def check_in_front(
     raise DegenerateGeometryError(msg)
 
 
+class PlanArrays(TypedDict):
+    """What a plan is computed from (pixels): :func:`plan_image_trajectory`'s arrays.
+
+    ``Params.arrays()`` of a params file, :func:`plan_arrays` of a reconstruction.
+    """
+
+    G01: np.ndarray
+    g0: np.ndarray
+    g01: np.ndarray
+    initial_points: np.ndarray
+    initial_depths: np.ndarray
+    normalisation: np.ndarray
+    desired_points: np.ndarray
+
+
+def plan_arrays(rec: ProjectiveReconstruction) -> PlanArrays:
+    """The :class:`PlanArrays` of a reconstruction (the arrays themselves, not copies)."""
+    return PlanArrays(
+        G01=rec.G01,
+        g0=rec.g0,
+        g01=rec.g01,
+        initial_points=rec.initial_points,
+        initial_depths=rec.initial_depths,
+        normalisation=rec.normalisation,
+        desired_points=rec.desired_points,
+    )
+
+
 def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np.ndarray:
     """:func:`plan_image_trajectory` of a reconstruction, ending on its observed desired image."""
-    return plan_image_trajectory(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas,
-        rec.normalisation,
-        rec.desired_points,
-        rec.ids,
-        rec.center,
-    )
+    return plan_image_trajectory(sigmas=sigmas, ids=rec.ids, center=rec.center, **plan_arrays(rec))
 
 
 def plan_std_px(

@@ -173,6 +173,14 @@ class ProjectiveReconstruction:
     rotations: dict[str, RotationEstimate] = field(default_factory=dict)
     axes_min_eigenvalue: float | None = None
 
+    def pixel_rotations(self) -> dict[str, np.ndarray]:
+        """The learning rotations ``G0r`` by role in pixels, ``T^-1 G T`` of :attr:`rotations`.
+
+        As the params file records them (``rotations.*.G0r``).
+        """
+        T, T_inv = self.normalisation, np.linalg.inv(self.normalisation)
+        return {role: T_inv @ est.G @ T for role, est in self.rotations.items()}
+
 
 # --------------------------------------------------------------------------- inputs
 

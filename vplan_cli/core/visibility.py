@@ -31,9 +31,12 @@ import numpy as np
 from vplan_cli.core.geometry import dehomogenise, homogeneous
 from vplan_cli.core.planning import (
     MAX_ANGLE_RAD,
+    PlanArrays,
+    plan_arrays,
     plan_image_trajectory,
     projective_rotation_path,
 )
+from vplan_cli.core.reconstruction import ProjectiveReconstruction
 from vplan_cli.errors import DegenerateGeometryError, InputError, StageError
 
 MIN_DEPTH_FRACTION = 1e-3
@@ -235,23 +238,14 @@ class _Problem:
     min_depth: float
 
 
-def _problem(
-    G01: np.ndarray,
-    g0: np.ndarray,
-    g01: np.ndarray,
-    initial_points: np.ndarray,
-    initial_depths: np.ndarray,
-    sigmas: np.ndarray,
-    normalisation: np.ndarray,
-    desired_points: np.ndarray,
-    rotations: dict[str, np.ndarray],
-) -> _Problem:
-    T = normalisation
+def _problem(arrays: PlanArrays, sigmas: np.ndarray, rotations: dict[str, np.ndarray]) -> _Problem:
+    T = arrays["normalisation"]
+    initial_points, desired_points = arrays["initial_points"], arrays["desired_points"]
     T_inv = np.linalg.inv(T)
-    G = T @ G01 @ T_inv
-    a, d = T @ g0, T @ g01
+    G = T @ arrays["G01"] @ T_inv
+    a, d = T @ arrays["g0"], T @ arrays["g01"]
     b = a + d - G @ a
-    w0 = initial_depths[:, None] * homogeneous(initial_points) @ T.T
+    w0 = arrays["initial_depths"][:, None] * homogeneous(initial_points) @ T.T
     w1 = w0 @ G.T + b
     residual = desired_points - dehomogenise(w1 @ T_inv.T)
     depths_end = np.concatenate([w0[:, 2], w1[:, 2]])
@@ -462,14 +456,8 @@ def _planned(prob: _Problem, A: np.ndarray, B: np.ndarray, centre: np.ndarray) -
 
 
 def plan_in_view(
-    G01: np.ndarray,
-    g0: np.ndarray,
-    g01: np.ndarray,
-    initial_points: np.ndarray,
-    initial_depths: np.ndarray,
+    arrays: PlanArrays,
     sigmas: np.ndarray,
-    normalisation: np.ndarray,
-    desired_points: np.ndarray,
     rect: ImageRectangle,
     rotations: dict[str, np.ndarray] | None = None,
     ids: np.ndarray | None = None,
@@ -481,6 +469,13 @@ def plan_in_view(
     from ``rotations`` (``G0r``, ``G0r2`` in pixels, as in the params file). Every plan
     ends exactly on the observed images (the residual of eq. 24 blended in as ``σ r``).
 
+    Args:
+        arrays: what the plan is computed from (``Params.arrays()``, :func:`plan_arrays`).
+        sigmas: (S,) from 0 to 1.
+        rect: the image the features must stay in.
+        rotations: the learning rotations by role, pixels (for the via poses).
+        ids: the feature ids, for messages only.
+
     Raises:
         StageError: no plan of the family stays in view; the message names the feature,
             the step and how many px the best plan came outside.
@@ -488,19 +483,9 @@ def plan_in_view(
     if len(sigmas) < 2 or sigmas[0] != 0 or sigmas[-1] != 1:
         msg = "sigmas must run from 0 to 1"
         raise InputError(msg)
-    prob = _problem(
-        G01,
-        g0,
-        g01,
-        initial_points,
-        initial_depths,
-        sigmas,
-        normalisation,
-        desired_points,
-        rotations or {},
-    )
-    names = np.arange(len(initial_points)) if ids is None else np.asarray(ids)
-    c_default = np.asarray(g0, dtype=float)
+    prob = _problem(arrays, sigmas, rotations or {})
+    names = np.arange(len(arrays["initial_points"])) if ids is None else np.asarray(ids)
+    c_default = np.asarray(arrays["g0"], dtype=float)
 
     if _angle(prob.G) > MAX_ANGLE_RAD:
         msg = "the desired rotation is 180 deg: its geodesic is not unique; add a waypoint pose"
@@ -510,16 +495,8 @@ def plan_in_view(
     default_vis = visibility_of(default, rect)
     default_len = path_length_px(default)
     if _inside(default_vis, rect):
-        default = plan_image_trajectory(
-            G01,
-            g0,
-            g01,
-            initial_points,
-            initial_depths,
-            sigmas,
-            normalisation,
-            desired_points,
-        )  # exactly what the plan without the search writes
+        # exactly what the plan without the search writes
+        default = plan_image_trajectory(sigmas=sigmas, **arrays)
         return KeptInViewPlan(
             planned=default,
             choice=PlanChoice(c_default, SYNCHRONOUS),
@@ -624,6 +601,13 @@ def plan_in_view(
         candidates=candidates,
         feasible=feasible,
     )
+
+
+def plan_reconstruction_in_view(
+    rec: ProjectiveReconstruction, sigmas: np.ndarray, rect: ImageRectangle
+) -> KeptInViewPlan:
+    """:func:`plan_in_view` of a reconstruction (its learning rotations give the via poses)."""
+    return plan_in_view(plan_arrays(rec), sigmas, rect, rec.pixel_rotations(), rec.ids)
 
 
 def _inside(vis: Visibility, rect: ImageRectangle) -> bool:

@@ -176,17 +176,4 @@ def plan_params_in_view(prm: Params, sigmas: np.ndarray, rect: ImageRectangle) -
     from vplan_cli.core.visibility import plan_in_view
 
     rotations = {role: np.asarray(r.G0r, dtype=float) for role, r in prm.rotations.items()}
-    a = prm.arrays()
-    return plan_in_view(
-        a["G01"],
-        a["g0"],
-        a["g01"],
-        a["initial_points"],
-        a["initial_depths"],
-        sigmas,
-        a["normalisation"],
-        a["desired_points"],
-        rect,
-        rotations,
-        np.asarray(prm.ids),
-    )
+    return plan_in_view(prm.arrays(), sigmas, rect, rotations, np.asarray(prm.ids))

@@ -22,6 +22,7 @@ Depth = Annotated[float, Field(gt=0, le=DEPTH_BOUND, allow_inf_nan=False)]
 
 if TYPE_CHECKING:
     from vplan_cli.core import refinement
+    from vplan_cli.core.planning import PlanArrays
 
 Complex = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[re, im]")]
 
@@ -306,7 +307,7 @@ class Params(Model):
                 )
         return out
 
-    def arrays(self) -> dict[str, np.ndarray]:
+    def arrays(self) -> PlanArrays:
         """The quantities :func:`plan_image_trajectory` needs, as arrays."""
         return {
             "G01": np.asarray(self.G01, dtype=float),
