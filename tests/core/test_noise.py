@@ -11,7 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from tests.scenes import TrueScene, fit_pose, paper_scene
-from vplan_cli.core.planning import plan_reconstruction, plan_std_px, sigmas_for
+from vplan_cli.core.planning import plan_arrays, plan_reconstruction, plan_std_px, sigmas_for
 from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.core.refinement import plan_parameters, refined_reconstruction
 from vplan_cli.core.simulation import (
@@ -107,17 +107,7 @@ def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
     theta = plan_parameters(rec)
     assert theta.shape == (75,)
     sigmas = sigmas_for(8)
-    std = plan_std_px(
-        rec.G01,
-        rec.g0,
-        rec.g01,
-        rec.initial_points,
-        rec.initial_depths,
-        sigmas,
-        u.plan_covariance,
-        rec.normalisation,
-        rec.desired_points,
-    )
+    std = plan_std_px(plan_arrays(rec), sigmas, u.plan_covariance)
     assert std.shape == (10, 12)
     assert np.allclose(std[0], u.noise_px, rtol=1e-4)
     assert np.allclose(std[-1], u.noise_px, rtol=1e-4)

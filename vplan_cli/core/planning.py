@@ -178,27 +178,23 @@ def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np
     return plan_image_trajectory(sigmas=sigmas, ids=rec.ids, center=rec.center, **plan_arrays(rec))
 
 
-def plan_std_px(
-    G01: np.ndarray,
-    g0: np.ndarray,
-    g01: np.ndarray,
-    initial_points: np.ndarray,
-    initial_depths: np.ndarray,
-    sigmas: np.ndarray,
-    covariance: np.ndarray,
-    normalisation: np.ndarray | None = None,
-    desired_points: np.ndarray | None = None,
-) -> np.ndarray:
+def plan_std_px(arrays: PlanArrays, sigmas: np.ndarray, covariance: np.ndarray) -> np.ndarray:
     """(S, N) first-order standard deviation (px, RMS over u and v) of every planned point.
 
     ``covariance`` is that of ``G01`` (9, row-major), ``g0``, ``g01``, the initial depths,
     the initial points (2N) and the desired points (2N), as the refinement records it;
     the plan (eq. 14, 28, 29 and the end blend) is differentiated by central differences.
     """
-    n = len(initial_depths)
-    p1 = np.zeros((n, 2)) if desired_points is None else desired_points
+    n = len(arrays["initial_depths"])
     theta = np.concatenate(
-        [G01.ravel(), g0, g01, initial_depths, initial_points.ravel(), p1.ravel()]
+        [
+            arrays["G01"].ravel(),
+            arrays["g0"],
+            arrays["g01"],
+            arrays["initial_depths"],
+            arrays["initial_points"].ravel(),
+            arrays["desired_points"].ravel(),
+        ]
     )
 
     def plan(t: np.ndarray) -> np.ndarray:
@@ -209,8 +205,8 @@ def plan_std_px(
             t[15 + n : 15 + 3 * n].reshape(n, 2),
             t[15 : 15 + n],
             sigmas,
-            normalisation,
-            None if desired_points is None else t[15 + 3 * n :].reshape(n, 2),
+            arrays["normalisation"],
+            t[15 + 3 * n :].reshape(n, 2),
         )
         return np.asarray(out[..., :2])
 

@@ -49,7 +49,7 @@ def plan(params: Params, points: int) -> Trajectory:
     if covariance is not None:
         from vplan_cli.core.planning import plan_std_px
 
-        std = plan_std_px(sigmas=sigmas, covariance=covariance, **arrays)
+        std = plan_std_px(arrays, sigmas, covariance)
     if params.lens is not None:  # planned in the lens's ideal pixels: back to real ones
         from vplan_cli.core.lens import distort_path
 
