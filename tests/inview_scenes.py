@@ -138,18 +138,24 @@ def centre_grid(scene: TrueScene, half_width_m: float = 0.5, per_axis: int = 5) 
 
 
 def brute_force_in_view(
-    scene: InViewScene, sigmas: np.ndarray, centres: np.ndarray | None = None
+    scene: InViewScene,
+    sigmas: np.ndarray,
+    centres: np.ndarray | None = None,
+    margin: float = 0.0,
 ) -> bool:
-    """Whether any grid centre with any of the three timings keeps every feature in view."""
+    """Whether any grid centre with any of the three timings keeps every feature in view.
+
+    ``margin``: stay this many px inside the image (so that rounding cannot decide it).
+    """
     grid = centre_grid(scene.scene) if centres is None else centres
     for timing in TIMINGS.values():
         uv, z = true_plan_images(scene.scene, grid, timing, sigmas)
         ok = (
             (z > 0).all(axis=(1, 2))
-            & (uv[..., 0] >= 0).all(axis=(1, 2))
-            & (uv[..., 0] <= scene.width - 1).all(axis=(1, 2))
-            & (uv[..., 1] >= 0).all(axis=(1, 2))
-            & (uv[..., 1] <= scene.height - 1).all(axis=(1, 2))
+            & (uv[..., 0] >= margin).all(axis=(1, 2))
+            & (uv[..., 0] <= scene.width - 1 - margin).all(axis=(1, 2))
+            & (uv[..., 1] >= margin).all(axis=(1, 2))
+            & (uv[..., 1] <= scene.height - 1 - margin).all(axis=(1, 2))
         )
         if ok.any():
             return True

@@ -16,7 +16,6 @@ from hypothesis import strategies as st
 from tests.inview_scenes import (
     InViewScene,
     brute_force_in_view,
-    centre_grid,
     tight_view,
     true_plan_images,
 )
@@ -83,23 +82,6 @@ def _assert_rigid_and_exact(scene: TrueScene, planned: np.ndarray) -> None:
     np.testing.assert_allclose(planned[-1, :, :2], scene.images["desired"], atol=1e-9, rtol=0)
 
 
-def _brute_force_with_margin(view: InViewScene, sigmas: np.ndarray, margin: float) -> bool:
-    """The brute force, asked to stay ``margin`` px inside (so rounding cannot decide it)."""
-    grid = centre_grid(view.scene)
-    for timing in (SYNCHRONOUS, ROTATE_FIRST, TRANSLATE_FIRST):
-        uv, z = true_plan_images(view.scene, grid, (timing.rotation, timing.translation), sigmas)
-        ok = (
-            (z > 0).all(axis=(1, 2))
-            & (uv[..., 0] >= margin).all(axis=(1, 2))
-            & (uv[..., 0] <= view.width - 1 - margin).all(axis=(1, 2))
-            & (uv[..., 1] >= margin).all(axis=(1, 2))
-            & (uv[..., 1] <= view.height - 1 - margin).all(axis=(1, 2))
-        )
-        if ok.any():
-            return True
-    return False
-
-
 # --------------------------------------------------------------------------- random scenes
 
 
@@ -124,7 +106,7 @@ def test_kept_in_view_plans_are_in_view_rigid_and_exact(scene: TrueScene, pad: f
         refusal = err
     if refusal is not None:
         assert "outside" in str(refusal) or "behind" in str(refusal)
-        assert not _brute_force_with_margin(view, sigmas, margin=0.5), str(refusal)
+        assert not brute_force_in_view(view, sigmas, margin=0.5), str(refusal)
         return
     assert result.searched
     _assert_in_view(result.planned, rect)
@@ -209,7 +191,7 @@ def test_no_plan_names_the_feature_the_step_and_the_distance() -> None:
     assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
     with pytest.raises(StageError, match=r"feature id \d+ [0-9.]+ px outside at step \d+"):
         _plan(rec, rect)
-    assert not _brute_force_with_margin(view, sigmas_for(POINTS), margin=0.0)
+    assert not brute_force_in_view(view, sigmas_for(POINTS))
 
 
 def test_ends_outside_the_rectangle_are_refused() -> None:
