@@ -133,9 +133,12 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check $(LINTED)
 	$(VENV)/bin/ruff format --check $(LINTED)
 
-## mypy --strict over vplan_cli and tests (pyproject.toml [tool.mypy]).
+## mypy --strict over vplan_cli and tests (pyproject.toml [tool.mypy]), then over the
+## README's python blocks (what a user's mypy sees of the examples).
 typecheck: $(STAMP)
 	$(VENV)/bin/mypy
+	$(PY) -m tests.readme_blocks $(VENV)/readme-blocks > /dev/null
+	$(VENV)/bin/mypy $(VENV)/readme-blocks
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_plan.py
