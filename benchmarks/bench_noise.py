@@ -5,8 +5,8 @@ with a 20 cm learning translation and a 20 deg learning rotation about a random 
 draw per seed, no second rotation), and the workcell scene, over many seeds: Gaussian
 noise of sigma px on every learning image, reconstruct with the default centre (linear
 §2.1–2.3, and `refine=True`), plan 30 points, and fit at every waypoint a pose with the
-TRUE K and model (PnP on K^-1-normalised points, then Levenberg–Marquardt on pixel
-residuals with the skewed K). Reported per (scene, sigma, method): refusals, and the
+TRUE K and model (vplan_cli.core.rigidity.fit_rigid_motions: a calibrated DLT, then a
+batched Levenberg–Marquardt on pixel residuals with the skewed K). Reported per (scene, sigma, method): refusals, and the
 median and p90 over all waypoints of the RMS residual of that fit (0 = exactly rigid),
 plus the refinement's time per call and its evaluations.
 
@@ -35,15 +35,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.scenes import TrueScene, scene_from_file
+from tests.scenes import TrueScene, paper_20_20, scene_from_file
 from vplan_cli.core.planning import plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import reconstruct
 from vplan_cli.core.refinement import refined_reconstruction
-from vplan_cli.core.simulation import LearningMotions, learning_poses, simulate_images
+from vplan_cli.core.rigidity import fit_rigid_motions
 from vplan_cli.errors import VplanError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,90 +51,11 @@ WORKCELL = ROOT / "data" / "scenes" / "workcell.json"
 POINTS = 30
 
 
-def paper_20_20(rng: np.random.Generator) -> TrueScene:
-    """The paper scene with a 20 cm learning translation and a 20 deg rotation, random axes."""
-    base = scene_from_file(PAPER)
-    axis, direction = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
-    motions = LearningMotions(translation=0.2 * direction, rotation=np.radians(20.0) * axis)
-    images = simulate_images(
-        base.K, np.eye(4), learning_poses(base.cT0, base.cT1, motions), base.model
-    )
-    return TrueScene(
-        K=base.K, cT0=base.cT0, cT1=base.cT1, model=base.model, motions=motions, images=images
-    )
-
-
 SCENES: dict[str, Callable[[np.random.Generator], TrueScene]] = {
     "paper": lambda rng: scene_from_file(PAPER),
     "paper 20cm/20deg": paper_20_20,
     "workcell": lambda rng: scene_from_file(WORKCELL),
 }
-
-
-def project(K: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """Pixels of (..., N, 3) camera-frame points, skew included."""
-    w = X @ K.T
-    return np.asarray(w[..., :2] / w[..., 2:3])
-
-
-def fit_poses(
-    K: np.ndarray, model: np.ndarray, uv: np.ndarray, iterations: int = 60
-) -> tuple[np.ndarray, np.ndarray]:
-    """Fit a pose to each of (B, N, 2) images with the true K and model.
-
-    PnP (SQPnP) on ``K^-1``-normalised points, then a batched Levenberg–Marquardt on
-    pixel residuals. Returns (B, 6) rotation vectors and translations, (B,) RMS px.
-    """
-    import cv2
-
-    K_inv = np.linalg.inv(K)
-    x = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ K_inv.T
-    x = x[..., :2] / x[..., 2:]
-    scale = 1e3  # SQPnP wants spread-out points: pixels of an ideal camera f = 1000
-    camera = np.diag([scale, scale, 1.0])
-    params = np.zeros((len(uv), 6))
-    previous = np.r_[np.zeros(5), 1.0]
-    for b, xb in enumerate(x * scale):
-        params[b] = previous
-        for flags in (cv2.SOLVEPNP_SQPNP, cv2.SOLVEPNP_EPNP):
-            try:
-                ok, rvec, tvec = cv2.solvePnP(model, xb, camera, None, flags=flags)
-            except cv2.error:
-                continue
-            if ok:
-                params[b] = previous = np.r_[rvec.ravel(), tvec.ravel()]
-                break
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        R = Rotation.from_rotvec(p[:, :3]).as_matrix()
-        X = np.einsum("bij,nj->bni", R, model) + p[:, None, 3:]
-        return (project(K, X) - uv).reshape(len(p), -1)
-
-    lam = np.full(len(uv), 1e-3)
-    r = residual(params)
-    cost = np.sum(r**2, axis=1)
-    for _ in range(iterations):
-        h = 1e-7
-        J = np.stack(
-            [(residual(params + h * e) - residual(params - h * e)) / (2 * h) for e in np.eye(6)],
-            axis=-1,
-        )
-        JtJ = np.einsum("bki,bkj->bij", J, J)
-        g = np.einsum("bki,bk->bi", J, r)
-        A = JtJ + lam[:, None, None] * (
-            np.eye(6) * np.einsum("bii->bi", JtJ)[:, :, None] + 1e-12 * np.eye(6)
-        )
-        step = -np.linalg.solve(A, g[..., None])[..., 0]
-        trial = params + step
-        r_trial = residual(trial)
-        cost_trial = np.sum(r_trial**2, axis=1)
-        better = np.isfinite(cost_trial) & (cost_trial < cost)
-        params[better], r[better], cost[better] = trial[better], r_trial[better], cost_trial[better]
-        lam = np.where(better, lam / 3, lam * 4)
-        if np.all(np.abs(step).max(axis=1) < 1e-12):
-            break
-    rms = np.sqrt(cost / len(model))
-    return params, rms
 
 
 # --------------------------------------------------------------------------- the runs
@@ -192,8 +112,7 @@ def run_plans(name: str, sigma: float, seeds: int) -> dict[str, Tally]:
                 if method == "refined":
                     print(f"  {name} sigma {sigma} seed {seed}: refused: {err}", file=sys.stderr)
                 continue
-            _, rms = fit_poses(truth.K, truth.model, uv)
-            tally.residuals.append(rms)
+            tally.residuals.append(fit_rigid_motions(truth.K, truth.model, uv).rms_px)
     return tallies
 
 
@@ -253,7 +172,6 @@ def part_plan(seeds: int, sigmas: list[float], plot: Path | None) -> None:
 
 
 def part_servo(seeds: int) -> None:
-    from vplan_cli.core.geometry import invert
     from vplan_cli.io.files import read_model
     from vplan_cli.io.scene import Scene
     from vplan_cli.pipeline import plan, servo, simulate
@@ -285,10 +203,7 @@ def part_servo(seeds: int) -> None:
                 desired = np.array(
                     [features.images.desired.as_dict()[int(i)] for i in scene.feature_ids()]
                 )
-                fit, _ = fit_poses(truth.K, truth.model, desired[None])
-                cTe = np.eye(4)
-                cTe[:3, :3] = Rotation.from_rotvec(fit[0, :3]).as_matrix()
-                cTe[:3, 3] = fit[0, 3:]
+                cTe = fit_rigid_motions(truth.K, truth.model, desired[None]).cTe[0]
                 floor = float(np.linalg.norm((bTc @ cTe)[:3, 3] - goal))
                 error = s.final_position_error_m
                 errors.append(error * 1e3)
@@ -300,7 +215,6 @@ def part_servo(seeds: int) -> None:
                 f"{within}/{seeds} |",
                 flush=True,
             )
-    _ = invert
 
 
 def main() -> None:

@@ -172,6 +172,22 @@ def paper_scene() -> TrueScene:
     return scene_from_file(PAPER_SCENE_FILE)
 
 
+def paper_20_20(rng: np.random.Generator) -> TrueScene:
+    """The paper scene, 20 cm learning translation and 20 deg rotation about random axes.
+
+    One draw of ``rng`` for both directions; no second rotation.
+    """
+    base = paper_scene()
+    axis, direction = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
+    motions = LearningMotions(translation=0.2 * direction, rotation=np.radians(20.0) * axis)
+    images = simulate_images(
+        base.K, np.eye(4), learning_poses(base.cT0, base.cT1, motions), base.model
+    )
+    return TrueScene(
+        K=base.K, cT0=base.cT0, cT1=base.cT1, model=base.model, motions=motions, images=images
+    )
+
+
 def scene_from_file(path: Path) -> TrueScene:
     """A scene file's ground truth in camera coordinates (features in the file's order)."""
     scn = read_model(path, Scene)

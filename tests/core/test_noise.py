@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from tests.scenes import TrueScene, fit_pose, paper_scene
+from tests import scenes
+from tests.scenes import TrueScene, fit_pose
 from vplan_cli.core.planning import plan_arrays, plan_reconstruction, plan_std_px, sigmas_for
 from vplan_cli.core.reconstruction import Center, reconstruct
 from vplan_cli.core.refinement import plan_parameters, refined_reconstruction
@@ -25,17 +26,8 @@ from vplan_cli.io.params import Params
 
 
 def paper_20_20(seed: int) -> TrueScene:
-    """The paper scene, 20 cm learning translation and 20 deg rotation about random axes."""
-    base = paper_scene()
-    rng = np.random.default_rng(1000 + seed)
-    axis, direction = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
-    motions = LearningMotions(translation=0.2 * direction, rotation=np.radians(20) * axis)
-    images = simulate_images(
-        base.K, np.eye(4), learning_poses(base.cT0, base.cT1, motions), base.model
-    )
-    return TrueScene(
-        K=base.K, cT0=base.cT0, cT1=base.cT1, model=base.model, motions=motions, images=images
-    )
+    """:func:`tests.scenes.paper_20_20` of seed ``1000 + seed``."""
+    return scenes.paper_20_20(np.random.default_rng(1000 + seed))
 
 
 def noisy(scene: TrueScene, sigma: float, seed: int) -> dict[str, dict[int, tuple[float, float]]]:
@@ -190,14 +182,10 @@ def test_the_refinement_keeps_the_start_of_lowest_converged_cost() -> None:
     from vplan_cli.core.reconstruction import checked_images
     from vplan_cli.core.refinement import RigidModel, local_minimum, usable_images
 
-    base = paper_scene()
     rng = np.random.default_rng(1012)
-    axis, direction = (v / np.linalg.norm(v) for v in rng.normal(size=(2, 3)))
-    motions = LearningMotions(translation=0.2 * direction, rotation=np.radians(20.0) * axis)
-    clean = simulate_images(
-        base.K, np.eye(4), learning_poses(base.cT0, base.cT1, motions), base.model
-    )
-    images = {r: uv + rng.normal(0, 0.5, uv.shape) for r, uv in clean.items()}
+    base = scenes.paper_20_20(rng)
+    motions = base.motions
+    images = {r: uv + rng.normal(0, 0.5, uv.shape) for r, uv in base.images.items()}
     maps = as_point_maps(np.arange(1, len(base.model) + 1), images)
     rec, report = refined_reconstruction(maps, Center.centroid)
     # the local minimum nearest the truth: Levenberg-Marquardt from the true rigid model
