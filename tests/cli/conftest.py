@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +23,24 @@ class Result:
 
 Vplan = Callable[..., Result]
 """The ``vplan`` fixture: ``vplan(*args)`` runs the command line with ``str(arg)`` of each."""
+
+
+def assert_clean_failure(
+    res: Result, code: int, source: str, outputs: Path | Sequence[Path] = (), match: str = ""
+) -> None:
+    """Exit ``code`` with one line ``error: SOURCE...`` (holding ``match``) and no traceback.
+
+    None of ``outputs`` exists afterwards, nor a temporary of theirs (``.NAME*``).
+    """
+    assert res.code == code, (res.code, res.err)
+    lines = res.err.strip().splitlines()
+    assert len(lines) == 1, res.err
+    assert lines[0].startswith(f"error: {source}"), lines[0]
+    assert match in lines[0], lines[0]
+    assert "Traceback" not in res.err
+    for path in [outputs] if isinstance(outputs, Path) else outputs:
+        assert not path.exists(), path
+        assert not list(path.parent.glob(f".{path.name}*")), "temporary left behind"
 
 
 @pytest.fixture

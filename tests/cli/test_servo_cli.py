@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, Result, Vplan
+from tests.cli.conftest import PAPER_SCENE, Vplan, assert_clean_failure
 from vplan_cli.io.runlog_reader import read_run_log
 
 
@@ -33,19 +33,6 @@ def plans(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
     for n in (0, 60):
         out[n] = d / f"t{n}.csv"
     return out
-
-
-def _clean_failure(
-    res: Result, code: int, source: str, outputs: list[Path], match: str = ""
-) -> None:
-    assert res.code == code, (res.code, res.err)
-    lines = res.err.strip().splitlines()
-    assert len(lines) == 1, res.err
-    assert lines[0].startswith(f"error: {source}"), lines[0]
-    assert match in lines[0], lines[0]
-    for path in outputs:
-        assert not path.exists()
-        assert not list(path.parent.glob(f".{path.name}*")), "temporary left behind"
 
 
 def rewrite(src: Path, dst: Path, change: Callable[[dict[str, str]], dict[str, str]]) -> Path:
@@ -173,14 +160,14 @@ def test_ids_must_match_the_scene(tmp_path: Path, plans: dict[int, Path], vplan:
     )
     outs = [tmp_path / "run.mcap", tmp_path / "s.json"]
     res = vplan("servo", bad, "--scene", PAPER_SCENE, "--out", outs[0], "--summary", outs[1])
-    _clean_failure(res, 1, str(bad), outs, "missing [8], extra [18]")
+    assert_clean_failure(res, 1, str(bad), outs, "missing [8], extra [18]")
 
 
 def test_trajectory_of_another_scene(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
     bad = rewrite(plans[60], tmp_path / "t.csv", lambda r: {**r, "u": str(float(r["u"]) + 30.0)})
     outs = [tmp_path / "run.mcap", tmp_path / "s.json"]
     res = vplan("servo", bad, "--scene", PAPER_SCENE, "--out", outs[0], "--summary", outs[1])
-    _clean_failure(res, 1, str(bad), outs, "planned for another scene")
+    assert_clean_failure(res, 1, str(bad), outs, "planned for another scene")
 
 
 def test_planned_depths_need_the_depth_column(
@@ -191,7 +178,7 @@ def test_planned_depths_need_the_depth_column(
     )
     outs = [tmp_path / "run.mcap"]
     res = vplan("servo", bare, "--scene", PAPER_SCENE, "--out", outs[0], "--jacobian", "estimated")
-    _clean_failure(res, 1, str(bare), outs, "no depth column")
+    assert_clean_failure(res, 1, str(bare), outs, "no depth column")
 
 
 def test_scene_without_robot(tmp_path: Path, plans: dict[int, Path], vplan: Vplan) -> None:
@@ -200,7 +187,7 @@ def test_scene_without_robot(tmp_path: Path, plans: dict[int, Path], vplan: Vpla
     scene = tmp_path / "scene.json"
     scene.write_text(json.dumps(data))
     res = vplan("servo", plans[60], "--scene", scene, "--out", tmp_path / "run.mcap")
-    _clean_failure(res, 1, str(scene), [tmp_path / "run.mcap"], "has no robot")
+    assert_clean_failure(res, 1, str(scene), [tmp_path / "run.mcap"], "has no robot")
 
 
 @pytest.mark.parametrize(
@@ -220,13 +207,13 @@ def test_bad_options(
 ) -> None:
     out = tmp_path / "run.mcap"
     res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", out, *args)
-    _clean_failure(res, 2, option, [out])
+    assert_clean_failure(res, 2, option, [out])
 
 
 def test_missing_trajectory(tmp_path: Path, vplan: Vplan) -> None:
     out = tmp_path / "run.mcap"
     res = vplan("servo", tmp_path / "nope.csv", "--scene", PAPER_SCENE, "--out", out)
-    _clean_failure(res, 1, str(tmp_path / "nope.csv"), [out], "no such file")
+    assert_clean_failure(res, 1, str(tmp_path / "nope.csv"), [out], "no such file")
 
 
 def test_refuses_to_replace_a_directory_that_is_not_a_bag(
@@ -237,5 +224,5 @@ def test_refuses_to_replace_a_directory_that_is_not_a_bag(
     (victim / "keep.txt").write_text("precious")
     summary = tmp_path / "s.json"
     res = vplan("servo", plans[60], "--scene", PAPER_SCENE, "--out", victim, "--summary", summary)
-    _clean_failure(res, 1, str(victim), [summary], "not a ROS2 bag directory")
+    assert_clean_failure(res, 1, str(victim), [summary], "not a ROS2 bag directory")
     assert (victim / "keep.txt").read_text() == "precious"

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.cli.conftest import PAPER_SCENE, Result, Vplan
+from tests.cli.conftest import PAPER_SCENE, Vplan, assert_clean_failure
 
 ROLES = ("initial", "translated", "rotated", "desired", "rotated2")
 
@@ -23,19 +23,6 @@ def features(tmp_path: Path, vplan: Vplan) -> Path:
     res = vplan("simulate", PAPER_SCENE, "--out", tmp_path / "sim")
     assert res.code == 0, res.err
     return tmp_path / "sim" / "features.json"
-
-
-def _assert_clean_failure(
-    res: Result, code: int, source: str, output: Path, match: str = ""
-) -> None:
-    assert res.code == code, (res.code, res.err)
-    lines = res.err.strip().splitlines()
-    assert len(lines) == 1, res.err
-    assert lines[0].startswith(f"error: {source}"), lines[0]
-    assert match in lines[0], lines[0]
-    assert "Traceback" not in res.err
-    assert not output.exists()
-    assert not [p for p in output.parent.glob(f".{output.name}*")], "temporary file left behind"
 
 
 def test_chain_on_the_paper_scene(tmp_path: Path, features: Path, vplan: Vplan) -> None:
@@ -155,7 +142,7 @@ def test_bad_features_fail_cleanly(tmp_path: Path, features: Path, vplan: Vplan,
     bad = _features_with(features, tmp_path, edit)
     out = tmp_path / "params.json"
     res = vplan("reconstruct", bad, "--out", out, "--center", "paper")
-    _assert_clean_failure(res, 1, str(bad), out, match)
+    assert_clean_failure(res, 1, str(bad), out, match)
 
 
 def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan: Vplan) -> None:
@@ -168,23 +155,23 @@ def test_coplanar_features_fail_cleanly(tmp_path: Path, vplan: Vplan) -> None:
     assert vplan("simulate", path, "--out", tmp_path / "sim").code == 0
     out = tmp_path / "params.json"
     res = vplan("reconstruct", tmp_path / "sim" / "features.json", "--out", out)
-    _assert_clean_failure(res, 1, str(tmp_path / "sim" / "features.json"), out, "coplanar")
+    assert_clean_failure(res, 1, str(tmp_path / "sim" / "features.json"), out, "coplanar")
 
 
 def test_missing_and_unreadable_inputs(tmp_path: Path, vplan: Vplan) -> None:
     out = tmp_path / "p.json"
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("reconstruct", tmp_path / "nope.json", "--out", out),
         1,
         str(tmp_path / "nope.json"),
         out,
         "no such file",
     )
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("reconstruct", tmp_path, "--out", out), 1, str(tmp_path), out, "directory"
     )
     traj = tmp_path / "t.csv"
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("plan", tmp_path / "nope.json", "--points", 3, "--out", traj),
         1,
         str(tmp_path / "nope.json"),
@@ -200,13 +187,13 @@ def test_bad_params_fail_cleanly(tmp_path: Path, features: Path, vplan: Vplan) -
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(data))
     traj = tmp_path / "t.csv"
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "G01.1"
     )
     data = json.loads(params.read_text())
     data["initial_depths"] = data["initial_depths"][:-1]
     bad.write_text(json.dumps(data))
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("plan", bad, "--points", 3, "--out", traj), 1, str(bad), traj, "initial_depths"
     )
 
@@ -271,7 +258,7 @@ def test_absurd_pixel_values_are_bad_input(tmp_path: Path, features: Path, vplan
     bad = tmp_path / "huge.json"
     bad.write_text(json.dumps(data))
     out = tmp_path / "p.json"
-    _assert_clean_failure(
+    assert_clean_failure(
         vplan("reconstruct", bad, "--out", out), 1, str(bad), out, "images.desired.points.0.u"
     )
 

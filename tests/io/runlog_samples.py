@@ -130,30 +130,30 @@ def run_messages(store: Any, run: SampleRun) -> list[Message]:
     return out
 
 
+def _write_messages(writer: Any, messages: list[Message], store: Any, serialize: Any) -> None:
+    """One connection per topic, then every message, serialised by ``serialize(msg, type)``."""
+    conns = {}
+    for topic, typ, _, _ in messages:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, typ, typestore=store)
+    for topic, typ, ns, msg in messages:
+        writer.write(conns[topic], ns, serialize(msg, typ))
+
+
 def write_bag(path: Path, messages: list[Message], store: Any, storage: str = "mcap") -> Path:
     """Write ``messages`` as a ROS1 bag (``*.bag``) or a ROS2 bag directory (mcap or sqlite3)."""
     if path.suffix == ".bag":
         from rosbags.rosbag1 import Writer as Writer1
 
         with Writer1(path) as writer1:
-            conns = {}
-            for topic, typ, _, _ in messages:
-                if topic not in conns:
-                    conns[topic] = writer1.add_connection(topic, typ, typestore=store)
-            for topic, typ, ns, msg in messages:
-                writer1.write(conns[topic], ns, store.serialize_ros1(msg, typ))
+            _write_messages(writer1, messages, store, store.serialize_ros1)
         return path
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
 
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Writer2(path, version=9, storage_plugin=plugin) as writer2:
-        conns = {}
-        for topic, typ, _, _ in messages:
-            if topic not in conns:
-                conns[topic] = writer2.add_connection(topic, typ, typestore=store)
-        for topic, typ, ns, msg in messages:
-            writer2.write(conns[topic], ns, store.serialize_cdr(msg, typ))
+        _write_messages(writer2, messages, store, store.serialize_cdr)
     return path
 
 
