@@ -24,11 +24,25 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from vplan_cli.errors import InputError, StageError
-from vplan_cli.io.files import Outputs
+from vplan_cli.io.files import Outputs, atomic_path
 
 FORMATS = ("png", "pdf", "svg")
 SIZE = (7.6, 4.6)
 AXES = ("x", "y", "z")
+
+
+def save_atomically(fig: Figure, path: Path, fmt: str, dpi: int) -> None:
+    """Write one figure through a temporary renamed at the end (outside a :class:`FigureSet`).
+
+    Raises:
+        StageError: the file cannot be written.
+    """
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format=fmt, dpi=dpi)
+    except OSError as err:
+        msg = f"cannot write: {err.strerror}"
+        raise StageError(msg, path) from None
 
 
 def _figure(size: tuple[float, float] = SIZE) -> Figure:

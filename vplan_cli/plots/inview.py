@@ -19,9 +19,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from vplan_cli.errors import StageError, VplanError
-from vplan_cli.io.files import atomic_path
-
-FORMATS = ("png", "pdf", "svg")
+from vplan_cli.plots.figures import FORMATS, save_atomically
 
 
 def _rectangle(ax: Any, width: int, height: int, margin: float) -> None:
@@ -119,12 +117,7 @@ def save(fig: Figure, path: Path, dpi: int = 150) -> None:
     if fmt not in FORMATS:
         msg = f"unknown figure format {fmt!r} (use {', '.join(FORMATS)})"
         raise StageError(msg, path)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=fmt, dpi=dpi)
-    except OSError as err:
-        msg = f"cannot write: {err.strerror}"
-        raise StageError(msg, path) from None
+    save_atomically(fig, path, fmt, dpi)
 
 
 def main(argv: list[str] | None = None) -> int:

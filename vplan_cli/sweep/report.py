@@ -13,9 +13,7 @@ import numpy as np
 from pydantic import Field, FiniteFloat
 
 from vplan_cli.core.reconstruction import Center
-from vplan_cli.errors import StageError
 from vplan_cli.io.common import Model
-from vplan_cli.io.files import atomic_path
 from vplan_cli.sweep.spec import Case, JacobianAxis, SweepSpec
 from vplan_cli.sweep.store import SweepRow
 
@@ -171,6 +169,8 @@ def write_plots(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from vplan_cli.plots.figures import save_atomically
+
     scenes = list(spec.scenes)
     series: dict[tuple[str, str], list[Cell]] = {}
     for cell in summary.cells:
@@ -213,11 +213,7 @@ def write_plots(
         )
         target = directory / f"{name}.{fmt}"
         try:
-            with atomic_path(target) as tmp:
-                fig.savefig(tmp, format=fmt, dpi=dpi)
-        except OSError as err:
-            msg = f"cannot write: {err.strerror}"
-            raise StageError(msg, target) from None
+            save_atomically(fig, target, fmt, dpi)
         finally:
             plt.close(fig)
         written.append(target)
