@@ -56,6 +56,15 @@ def _plan(
     return plan_reconstruction_in_view(rec, sigmas_for(points), rect)
 
 
+def _cropped(
+    scene: TrueScene, pad: float, center: Center = Center.centroid, margin: float = 0.0
+) -> tuple[InViewScene, ImageRectangle, ProjectiveReconstruction]:
+    """The scene through a camera cropped to its ends plus ``pad`` px, and its reconstruction."""
+    view = tight_view(scene, pad)
+    rect = ImageRectangle(view.width, view.height, margin)
+    return view, rect, reconstruct(view.scene.image_dicts(), center)
+
+
 def _fixed_problem(
     sigmas: np.ndarray, rotations: bool = True
 ) -> tuple[TrueScene, ProjectiveReconstruction, _Problem]:
@@ -93,9 +102,7 @@ def test_kept_in_view_plans_are_in_view_rigid_and_exact(scene: TrueScene, pad: f
     The default plan often leaves; every plan returned is in view, rigid and exact at the
     ends; a plan is found whenever the brute force finds one.
     """
-    view = tight_view(scene, pad)
-    rect = ImageRectangle(view.width, view.height)
-    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
+    view, rect, rec = _cropped(scene, pad)
     sigmas = sigmas_for(POINTS)
     default = plan_reconstruction(rec, sigmas)
     assume(not _inside(default, rect))
@@ -122,9 +129,7 @@ def _inside(planned: np.ndarray, rect: ImageRectangle) -> bool:
 @SETTINGS
 @given(scene=true_scenes(), pad=st.floats(5.0, 40.0), margin=st.floats(0.0, 4.0))
 def test_the_margin_is_kept(scene: TrueScene, pad: float, margin: float) -> None:
-    view = tight_view(scene, pad)
-    rect = ImageRectangle(view.width, view.height, margin)
-    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
+    _, rect, rec = _cropped(scene, pad, margin=margin)
     try:
         result = _plan(rec, rect)
     except StageError:
@@ -185,9 +190,7 @@ def test_a_default_plan_in_view_is_returned_unchanged() -> None:
 
 def test_no_plan_names_the_feature_the_step_and_the_distance() -> None:
     """Ends inside, but a rectangle so tight that nothing fits: how close the best came."""
-    view = tight_view(fixed_scene(desired_rotvec=(0.5, -1.5, 0.3)), 1.0)
-    rec = reconstruct(view.scene.image_dicts(), Center.centroid)
-    rect = ImageRectangle(view.width, view.height)
+    view, rect, rec = _cropped(fixed_scene(desired_rotvec=(0.5, -1.5, 0.3)), 1.0)
     assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
     with pytest.raises(StageError, match=r"feature id \d+ [0-9.]+ px outside at step \d+"):
         _plan(rec, rect)
@@ -266,9 +269,7 @@ def test_via_poses_are_searched_when_no_direct_geodesic_fits(
     import vplan_cli.core.visibility as visibility
 
     monkeypatch.setattr(visibility, "TIMINGS", ())
-    view = tight_view(fixed_scene(desired_rotvec=(0.0, 0.0, 2.5)), 3.0)
-    rec = reconstruct(view.scene.image_dicts(), Center.origin)
-    rect = ImageRectangle(view.width, view.height)
+    view, rect, rec = _cropped(fixed_scene(desired_rotvec=(0.0, 0.0, 2.5)), 3.0, Center.origin)
     assert not _inside(plan_reconstruction(rec, sigmas_for(POINTS)), rect)
     result = _plan(rec, rect)
     assert result.choice.via is not None
