@@ -110,6 +110,7 @@ class DetectorSettings:
     min_perimeter_rate: float = 0.03
     min_marker_distance_rate: float = 0.125
     min_distance_to_border: int = 0
+    upscaled_pass: float = 2.0
 
 
 DEFAULT_SETTINGS = DetectorSettings()
@@ -220,16 +221,22 @@ def find_tags(
     Returns:
         The tags in the order the detector reports them.
     """
+    import cv2
+
     detector = _aruco_detector(refinement, settings)
-    corners, ids, _ = detector.detectMarkers(np.ascontiguousarray(grey))
-    if ids is None:
-        return []
-    tags = []
-    for quad, tag_id in zip(corners, ids.ravel(), strict=True):
-        c = np.asarray(quad, dtype=float).reshape(4, 2)
-        if refinement == "apriltag":
-            c = c + APRILTAG_REFINE_OFFSET
-        tags.append(TagQuad(id=int(tag_id), corners=c))
+    image8 = np.ascontiguousarray(grey)
+    offset = APRILTAG_REFINE_OFFSET if refinement == "apriltag" else 0.0
+    quads = [(i, q + offset) for i, q in _detect(detector, image8)]
+    scale = settings.upscaled_pass
+    if scale > 1.0:
+        up = cv2.resize(image8, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+        first = [q for _, q in quads]
+        for tag_id, q in _detect(detector, up):
+            # pixel centres: i in the image is (i + 0.5) s - 0.5 in the upscaled one
+            quad = (q + offset + 0.5) / scale - 0.5
+            if not any(_overlap(quad, other) for other in first):
+                quads.append((tag_id, quad))
+    tags = [TagQuad(id=tag_id, corners=c) for tag_id, c in quads]
     if refinement == "edges":
         image = np.asarray(grey, dtype=float)
         refined = []
@@ -238,6 +245,30 @@ def find_tags(
             refined.append(TagQuad(id=tag.id, corners=fit.corners, failure=fit.failure))
         tags = refined
     return tags
+
+
+def _detect(detector: cv2.aruco.ArucoDetector, image: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(id, (4, 2) corners) of every marker the detector finds in an 8-bit image."""
+    corners, ids, _ = detector.detectMarkers(image)
+    if ids is None:
+        return []
+    return [
+        (int(i), np.asarray(q, dtype=float).reshape(4, 2))
+        for q, i in zip(corners, ids.ravel(), strict=True)
+    ]
+
+
+def _inside(point: np.ndarray, quad: np.ndarray) -> bool:
+    """Whether a point lies inside a convex quadrilateral (either orientation)."""
+    edges = np.roll(quad, -1, axis=0) - quad
+    rel = point[None, :] - quad
+    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
+    return bool(np.all(cross >= 0) or np.all(cross <= 0))
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two quads are the same tag: either's corner mean lies inside the other."""
+    return _inside(a.mean(axis=0), b) or _inside(b.mean(axis=0), a)
 
 
 def detect_tags(
