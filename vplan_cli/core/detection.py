@@ -226,24 +226,34 @@ def find_tags(
     detector = _aruco_detector(refinement, settings)
     image8 = np.ascontiguousarray(grey)
     offset = APRILTAG_REFINE_OFFSET if refinement == "apriltag" else 0.0
-    quads = [(i, q + offset) for i, q in _detect(detector, image8)]
+    first = [(i, q + offset) for i, q in _detect(detector, image8)]
+    # Per tag: id, corners, and the other pass's corners of the same tag (other starts for
+    # the edge refinement).
+    quads: list[tuple[int, np.ndarray, list[np.ndarray]]] = [(i, q, []) for i, q in first]
     scale = settings.upscaled_pass
     if scale > 1.0:
         up = cv2.resize(image8, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
-        first = [q for _, q in quads]
         for tag_id, q in _detect(detector, up):
             # pixel centres: i in the image is (i + 0.5) s - 0.5 in the upscaled one
             quad = (q + offset + 0.5) / scale - 0.5
-            if not any(_overlap(quad, other) for other in first):
-                quads.append((tag_id, quad))
-    tags = [TagQuad(id=tag_id, corners=c) for tag_id, c in quads]
-    if refinement == "edges":
-        image = np.asarray(grey, dtype=float)
-        refined = []
-        for tag in tags:
-            fit = refine_by_edges(image, tag.corners)
-            refined.append(TagQuad(id=tag.id, corners=fit.corners, failure=fit.failure))
-        tags = refined
+            same = [k for k, (i, other) in enumerate(first) if _overlap(quad, other)]
+            for k in same:
+                if quads[k][0] == tag_id:
+                    quads[k][2].append(quad)
+            if not same:
+                quads.append((tag_id, quad, []))
+    if refinement != "edges":
+        return [TagQuad(id=tag_id, corners=c) for tag_id, c, _ in quads]
+    image = np.asarray(grey, dtype=float)
+    tags = []
+    for tag_id, c, others in quads:
+        fit = refine_by_edges(image, c)
+        for start in others if fit.failure is not None else []:
+            retry = refine_by_edges(image, start)
+            if retry.failure is None:
+                fit = retry
+                break
+        tags.append(TagQuad(id=tag_id, corners=fit.corners, failure=fit.failure))
     return tags
 
 
