@@ -56,9 +56,21 @@ STEP_FIT_CELLS = (0.4, 0.6)
 """Inward and outward reach of the profiles of the blurred-step fit, in cells."""
 
 STEP_FIT_BELOW_PX = 4.0
-"""Sides whose cells are narrower than this (px, across the side) take their final edge
-points from the blurred-step fit: there the levels read at the cell centres are not
-plateaus. Wider cells keep the area rule, exact for any symmetric blur."""
+"""Sides whose cells are narrower than this (px, across the side) are fitted with a blurred
+step in the final pass; they take their final edge points from it when the levels read at
+the cell centres are not plateaus (see :data:`PLATEAU_SIGMAS`). Wider cells keep the area
+rule, exact for any symmetric blur."""
+
+PLATEAU_SIGMAS = 3.0
+"""A side whose half cell spans at least this many blur sigmas (the step fit's) keeps the
+area rule's points even below :data:`STEP_FIT_BELOW_PX`: its cell-centre levels are
+plateaus, read locally along the side. The step fit shares one black level and contrast
+along the side, so shading along a side becomes a slope error: on ``dt_rotation_-70`` (a
+sharp photograph, sigma 0.45 px, 3.3 px cells, the black border 22..40 grey from one end
+to the other) its points were 0.17 px steeper at the ends and the centre 1.06 px from
+AprilTag 3's; with the area rule 0.68 px. Fitting the shading (linear levels along the
+side) instead regressed the 65..70 degree renders (0.096 -> 0.12..0.39 px: on 2..3 px cells
+a level slope and an edge slope are nearly the same change of the profiles)."""
 
 NEIGHBOUR_EDGES = True
 """The blurred-step fit models the blur of the two neighbouring edges (border to data
@@ -407,8 +419,10 @@ def _side_points(image: np.ndarray, H: np.ndarray, side: int) -> tuple[np.ndarra
 
 def _fit_blurred_step(
     image: np.ndarray, H: np.ndarray, side: int, reach: tuple[float, float] = (0.4, 0.6)
-) -> np.ndarray | None:
-    """Edge points of one side refined by fitting a blurred step to all its profiles at once.
+) -> tuple[np.ndarray, float] | None:
+    """Edge points of one side and the blur sigma (px), from one blurred step fit.
+
+    The step is fitted to all the side's profiles at once; None: no step found.
 
     Model along each profile (signed distance ``s`` in px across the side, outward):
     ``I = black + contrast * Phi((s - e_j) / sigma)``, with ``e_j`` on a straight line along
@@ -518,7 +532,7 @@ def _fit_blurred_step(
     frac = (prof - p[2]) / p[3]
     area = (frac[:, 1:] + frac[:, :-1]).sum(axis=1) * (u[:, 1] - u[:, 0]) / 2
     edge = u[:, -1] - area
-    return np.asarray(on_edge + edge[:, None] * direction)
+    return np.asarray(on_edge + edge[:, None] * direction), float(p[4])
 
 
 def _fit_line(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -577,9 +591,14 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
             points: np.ndarray | None = sampled
             cell = min(cell, side_cell)
             if final and side_cell < STEP_FIT_BELOW_PX:
-                points = _fit_blurred_step(image, H, side, STEP_FIT_CELLS)
+                stepped = _fit_blurred_step(image, H, side, STEP_FIT_CELLS)
+                if stepped is None:
+                    points = None
+                elif len(sampled) < 6 or 0.5 * side_cell < PLATEAU_SIGMAS * stepped[1]:
+                    points = stepped[0]
             elif len(sampled) < 6:  # the sampled band missed the edge: a wider step fit
-                points = _fit_blurred_step(image, H, side, (0.9, 0.9))
+                wide = _fit_blurred_step(image, H, side, (0.9, 0.9))
+                points = None if wide is None else wide[0]
             if points is None or len(points) < 6:
                 return EdgeFit(start, f"side {side}: no edge found across it")
             point, normal, rms = _fit_line(points)
