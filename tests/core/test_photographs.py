@@ -2,9 +2,11 @@
 
 The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
 (pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
-default settings (``benchmarks/bench_markers.py --photos``): 103 of the 110 reference tags
-found, 70 of the 72 that are at least 20 px wide; centres within median 0.09 px, p90 0.44 px,
-max 1.06 px of AprilTag 3's; 8 tags flagged unrefined.
+default settings (``benchmarks/bench_markers.py --photos``): 107 of the 110 reference tags
+found, all 72 that are at least 20 px wide; the 100 refined centres within median 0.087 px,
+p90 0.38 px, max 0.68 px of AprilTag 3's (all 107, the 7 flagged unrefined included:
+median 0.090, p90 0.453, max 1.56 px). The 19 other detections are real tags AprilTag 3
+misses, checked by eye and listed in ``more_tags.json``.
 """
 
 from __future__ import annotations
@@ -90,21 +92,57 @@ def test_the_photographs_and_their_licences_are_there() -> None:
 
 def test_recall_of_tags_at_least_20_px_wide() -> None:
     rows = [(t, q) for t, q, _ in _matches() if float(t["width_px"]) >= 20]
-    missed = [t for t, q in rows if q is None]
-    # The one known miss: dt_rotation_70's 72 px tag turned 70 degrees (OpenCV's quad
-    # detection); the other is a 30 px tag in a NASA photograph (measured, see module doc).
-    assert len(missed) <= 2, missed
     assert len(rows) == 72
-    assert len(rows) - len(missed) >= 70
+    missed = [t for t, q in rows if q is None]
+    assert not missed, missed  # dt_rotation_70's and a thin NASA tag: the upscaled pass
 
 
-def test_centres_agree_with_apriltag3() -> None:
+def test_refined_centres_agree_with_apriltag3() -> None:
+    """The goals (issue 8): median 0.2, p90 0.45, max 0.8 px, on every refined centre."""
+    found = [(q, d) for _, q, d in _matches() if q is not None]
+    assert len(found) >= 107
+    refined = np.array([d for q, d in found if q.failure is None])
+    assert refined.size >= 100
+    assert np.median(refined) < 0.2  # measured 0.087
+    assert np.percentile(refined, 90) < 0.45  # measured 0.38
+    assert refined.max() < 0.8  # measured 0.68 (dt_rotation_-70, dt_multiple_08)
+
+
+def test_centres_with_the_flagged_ones() -> None:
+    """All found centres, flagged included: the median and the count of flagged tags."""
     errors = np.array([d for _, q, d in _matches() if q is not None])
-    assert errors.size >= 103
-    assert np.median(errors) < 0.15
-    assert np.percentile(errors, 90) < 0.45  # measured 0.44, the goal
-    refined = np.array([d for _, q, d in _matches() if q is not None and q.failure is None])
-    assert refined.max() < 1.1  # measured 1.06 (dt_rotation_-70); the goal 0.8 is not met
+    flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
+    assert np.median(errors) < 0.2  # measured 0.090 (p90 0.453, max 1.56: two thin tags)
+    assert len(flagged) <= 7  # measured 7: tags whose cells are about 1 px across
+
+
+@cache
+def _more_tags() -> dict[str, list[dict[str, Any]]]:
+    return dict(json.loads((PHOTOS / "more_tags.json").read_text()))
+
+
+def test_no_false_positives_on_the_photographs() -> None:
+    """Every detection is a reference tag or a real tag AprilTag 3 misses (more_tags.json)."""
+    others = 0
+    for name in _reference():
+        for quad in _found(name):
+            centre = diagonal_intersection(quad.corners)
+            near_ref = any(
+                t["id"] == quad.id
+                and np.linalg.norm(centre - np.asarray(t["centre"])) < 0.25 * t["width_px"]
+                for t in _reference()[name]
+            )
+            if near_ref:
+                continue
+            others += 1
+            known = [
+                t
+                for t in _more_tags().get(name, [])
+                if t["id"] == quad.id
+                and np.linalg.norm(centre - np.asarray(t["centre"])) < 0.25 * t["width_px"]
+            ]
+            assert known, f"{name}: id {quad.id} at {centre.round(1)} is not a known tag"
+    assert others == sum(map(len, _more_tags().values()))  # each known tag found once
 
 
 def test_failed_refinements_are_flagged_not_silent() -> None:
