@@ -185,3 +185,53 @@ def test_to_grey_takes_mono_bgr_and_bgra() -> None:
     assert to_grey(bgr)[0, 0] == pytest.approx(0.587 * 200, abs=1)
     assert to_grey(np.dstack([bgr, np.full((4, 4), 255, np.uint8)]))[0, 0] == to_grey(bgr)[0, 0]
     assert to_grey(bgr[..., 1]).shape == (4, 4)
+
+
+def _clutter(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """A background of 120 random dark, bright and grey rectangles (quads that are no tag)."""
+    import cv2
+
+    image = np.full((height, width), float(rng.uniform(60, 180)))
+    for _ in range(120):
+        centre = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
+        size = (float(rng.uniform(3, 80)), float(rng.uniform(3, 80)))
+        box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180)))).astype(np.int32)
+        grey = rng.choice([rng.uniform(0, 40), rng.uniform(200, 255), rng.uniform(0, 255)])
+        cv2.fillPoly(image, [box], float(grey))
+    return image
+
+
+@given(seed=st.integers(0, 2**16))
+@settings(max_examples=3, deadline=None)
+@example(seed=0)
+def test_no_false_positives_among_many_tilted_tags_on_clutter(seed: int) -> None:
+    """No detection that is not a tag, among many tilted tags on clutter.
+
+    Twelve tags (1.2..4.5 cm, tilted up to 65 degrees, random ids) over clutter, blur
+    0.5..1.5 px, noise 1..4 grey: every detection is one of them near its true centre, each
+    once; the clutter alone gives no detection (both passes, benchmarks/bench_markers.py).
+    """
+    rng = np.random.default_rng(seed)
+    ids = rng.choice(587, 12, replace=False)
+    tags = []
+    for k, tag_id in enumerate(ids):
+        x, y = -0.12 + 0.08 * (k % 4), -0.08 + 0.08 * (k // 4)
+        tilt, phi = math.radians(rng.uniform(0, 65)), rng.uniform(0, 2 * math.pi)
+        normal = Rotation.from_rotvec(tilt * np.array([math.cos(phi), math.sin(phi), 0.0]))
+        frame = tag_frame(
+            np.array([x, y, 0.0]), normal.apply([0, 0, 1.0]), [rng.uniform(-1, 1), 1, 0]
+        )
+        tags.append(TagModel(id=int(tag_id), eTt=frame, size_m=float(rng.uniform(0.012, 0.045))))
+    views = tag_views(K, CAMERA, np.eye(4), tags)
+    dark, bright = render_tags(640, 480, views, 0.0, 4), render_tags(640, 480, views, 255.0, 4)
+    clutter = _clutter(rng, 640, 480)
+    scene = clutter * (bright - dark) / 255.0 + dark
+    blur, noise = float(rng.uniform(0.5, 1.5)), float(rng.uniform(1, 4))
+    found = detect_tags(sensor_image(scene, blur, noise, rng))
+    truth = {v.id: apply_homography(v.H, np.array([[5.0, 5.0]]))[0] for v in views}
+    assert not found.duplicates
+    for tag_id, centre in found.centres().items():
+        assert tag_id in truth, f"id {tag_id} is not in the scene"
+        assert np.linalg.norm(centre - truth[tag_id]) < 2.0
+    assert len(found.corners) >= 6  # measured 12 scenes of 16 tags: 157 of 192 found
+    assert not detect_tags(sensor_image(clutter, blur, noise, rng)).corners
