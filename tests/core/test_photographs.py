@@ -6,7 +6,8 @@ default settings (``benchmarks/bench_markers.py --photos``): 107 of the 110 refe
 found, all 72 that are at least 20 px wide; the 100 refined centres within median 0.087 px,
 p90 0.38 px, max 0.68 px of AprilTag 3's (all 107, the 7 flagged unrefined included:
 median 0.090, p90 0.453, max 1.56 px). The 19 other detections are real tags AprilTag 3
-misses, checked by eye and listed in ``more_tags.json``.
+misses, checked by eye and listed in ``more_tags.json`` (22 tags: ``--refine apriltag``
+finds 3 more).
 """
 
 from __future__ import annotations
@@ -142,7 +143,7 @@ def test_no_false_positives_on_the_photographs() -> None:
                 and np.linalg.norm(centre - np.asarray(t["centre"])) < 0.25 * t["width_px"]
             ]
             assert known, f"{name}: id {quad.id} at {centre.round(1)} is not a known tag"
-    assert others == sum(map(len, _more_tags().values()))  # each known tag found once
+    assert 19 <= others <= sum(map(len, _more_tags().values()))  # measured 19 of the 22
 
 
 def test_failed_refinements_are_flagged_not_silent() -> None:
