@@ -103,14 +103,28 @@ class DetectorSettings:
     """OpenCV ArucoDetector parameters that differ from its defaults, chosen by measurement.
 
     Measured with ``benchmarks/bench_markers.py --photos`` (24 photographs, 110 AprilTag 3
-    tags) and the renders of the tests: OpenCV's defaults find 97 tags; an adaptive window
-    up to 33 px and 8 px per cell in the bit sampling find 103 with 2 more detections that
-    AprilTag 3 does not report (both id 0 in a NASA photograph, 20 px wide); an error
-    correction rate of 0.8 finds 105 with 11 more (not taken: more false decodes);
-    ``minDistanceToBorder`` 0 instead of 3 finds two clear 50 px render tags whose quiet
-    zones come within 4..8 px of the image border, which 3 (and 2) miss (no change on the
-    photographs); ``minMarkerDistanceRate`` 0.01 finds that tag too but
-    doubles 34 tags (nested candidates), not taken. See docs/pitfalls.md.
+    tags, 72 at least 20 px wide; a false positive is a detection neither in reference.json
+    nor among the real tags AprilTag 3 misses, more_tags.json; and renders of 16 tags tilted
+    0..65 degrees over clutter, blur 0.5..1.5 px, noise 1..4 grey, and the clutter alone).
+    OpenCV's defaults find 97 tags; an adaptive window up to 33 px and 8 px per cell in the
+    bit sampling find 103 (70 of the 72 wide), the 10 detections AprilTag 3 does not report
+    all real tags (cube faces in the NASA photographs, checked by eye); an error correction
+    rate of 0.8 finds 105 (not taken: more decodes of noise; 1.0 made a false positive on
+    the clutter renders); ``minDistanceToBorder`` 0 instead of 3 finds two clear 50 px
+    render tags whose quiet zones come within 4..8 px of the image border;
+    ``minMarkerDistanceRate`` 0.01 doubles 34 tags (nested candidates), not taken.
+
+    ``upscaled_pass``: a second detection on the image upscaled by this factor (cubic;
+    1 = none) adds the tags the first pass missed (a tag whose corner mean lies inside a
+    first-pass quad, or contains one's, is the same tag; its corners then serve as another
+    start of a failed edge refinement). 2x finds all 72 wide tags (dt_rotation_70's 72 px
+    tag turned 70 degrees and a NASA tag 9 px high) and 107 of the 110, no false positive on
+    the photographs or the renders (158 of 192 render tags, 154 with one pass), at 1.37x the
+    CPU time per photograph. Measured and not taken, as second passes: adaptive-threshold
+    constant 12 or 17 (finds dt_rotation_70 only), a window sweep 5..63 step 4 (the same, 4x
+    the time), ``polygonalApproxAccuracyRate`` 0.06, ``useAruco3Detection``,
+    ``minMarkerPerimeterRate`` 0.01 (nothing new), linear upscaling (misses the NASA tag).
+    See docs/pitfalls.md.
     """
 
     adaptive_window_max: int = 33
