@@ -212,3 +212,20 @@ def test_centres_under_foreshortening(tilt_deg: int) -> None:
     # to within its own scatter (about 0.1 px RMS).
     assert APRILTAG_REFINE_OFFSET == -0.5
     assert np.abs(np.mean(corrected, axis=0)).max() < 0.2
+
+
+def test_the_upscaled_pass_finds_what_one_pass_misses() -> None:
+    """dt_rotation_70's 72 px tag turned 70 degrees: only the 2x pass finds it, refined."""
+    from dataclasses import replace
+
+    from vplan_cli.core.detection import DEFAULT_SETTINGS
+
+    grey = imread(PHOTOS / "dt_rotation_70.png", cv2.IMREAD_GRAYSCALE)
+    (tag,) = _reference()["dt_rotation_70.png"]
+    found = detect_tags(grey)
+    assert tag["id"] in found.corners
+    assert not found.unrefined
+    assert np.linalg.norm(found.centres()[tag["id"]] - tag["centre"]) < 0.8  # measured 0.48
+    assert not detect_tags(grey, settings=replace(DEFAULT_SETTINGS, upscaled_pass=1.0)).corners
+    capped = replace(DEFAULT_SETTINGS, upscaled_max_pixels=grey.size)
+    assert not detect_tags(grey, settings=capped).corners

@@ -124,6 +124,8 @@ class DetectorSettings:
     constant 12 or 17 (finds dt_rotation_70 only), a window sweep 5..63 step 4 (the same, 4x
     the time), ``polygonalApproxAccuracyRate`` 0.06, ``useAruco3Detection``,
     ``minMarkerPerimeterRate`` 0.01 (nothing new), linear upscaling (misses the NASA tag).
+    The pass is left out where the upscaled image would exceed ``upscaled_max_pixels``
+    (a 10 Mpx image at 2x; memory and time), where tags are seldom that small.
     See docs/pitfalls.md.
     """
 
@@ -137,6 +139,7 @@ class DetectorSettings:
     min_marker_distance_rate: float = 0.125
     min_distance_to_border: int = 0
     upscaled_pass: float = 2.0
+    upscaled_max_pixels: int = 40_000_000
 
 
 DEFAULT_SETTINGS = DetectorSettings()
@@ -242,10 +245,13 @@ def find_tags(
             foreshortened tags 1.3 px off, beyond the refinement's reach);
             otherwise OpenCV's corner refinement alone (``subpix`` is cornerSubPix,
             ``apriltag`` is corrected by :data:`APRILTAG_REFINE_OFFSET`).
-        settings: the detector's parameters.
+        settings: the detector's parameters; with ``upscaled_pass`` > 1 a second detection
+            on the upscaled image adds the tags the first missed (see
+            :class:`DetectorSettings`), and a tag whose edge refinement fails from one
+            pass's corners is refined from the other's (the same checks).
 
     Returns:
-        The tags in the order the detector reports them.
+        The tags in the order the detector reports them, the first pass's first.
     """
     import cv2
 
@@ -257,7 +263,7 @@ def find_tags(
     # the edge refinement).
     quads: list[tuple[int, np.ndarray, list[np.ndarray]]] = [(i, q, []) for i, q in first]
     scale = settings.upscaled_pass
-    if scale > 1.0:
+    if scale > 1.0 and image8.size * scale**2 <= settings.upscaled_max_pixels:
         up = cv2.resize(image8, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
         for tag_id, q in _detect(detector, up):
             # pixel centres: i in the image is (i + 0.5) s - 0.5 in the upscaled one
