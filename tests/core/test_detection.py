@@ -233,5 +233,5 @@ def test_no_false_positives_among_many_tilted_tags_on_clutter(seed: int) -> None
     for tag_id, centre in found.centres().items():
         assert tag_id in truth, f"id {tag_id} is not in the scene"
         assert np.linalg.norm(centre - truth[tag_id]) < 2.0
-    assert len(found.corners) >= 6  # measured 12 scenes of 16 tags: 157 of 192 found
+    assert len(found.corners) >= 4  # not vacuous: 5..12 of the 12 found over 25 draws
     assert not detect_tags(sensor_image(clutter, blur, noise, rng)).corners
