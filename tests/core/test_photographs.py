@@ -3,9 +3,9 @@
 The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
 (pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
 default settings (``benchmarks/bench_markers.py --photos``): 107 of the 110 reference tags
-found, all 72 that are at least 20 px wide; the 100 refined centres within median 0.087 px,
-p90 0.38 px, max 0.68 px of AprilTag 3's (all 107, the 7 flagged unrefined included:
-median 0.090, p90 0.453, max 1.56 px). The 19 other detections are real tags AprilTag 3
+found, all 72 that are at least 20 px wide; the 105 refined centres within median 0.093 px,
+p90 0.44 px, max 0.68 px of AprilTag 3's (all 107, the 2 flagged unrefined included:
+median 0.093, p90 0.451, max 1.01 px). The 19 other detections are real tags AprilTag 3
 misses, checked by eye and listed in ``more_tags.json`` (22 tags: ``--refine apriltag``
 finds 3 more).
 """
@@ -103,9 +103,9 @@ def test_refined_centres_agree_with_apriltag3() -> None:
     found = [(q, d) for _, q, d in _matches() if q is not None]
     assert len(found) >= 107
     refined = np.array([d for q, d in found if q.failure is None])
-    assert refined.size >= 100
-    assert np.median(refined) < 0.2  # measured 0.087
-    assert np.percentile(refined, 90) < 0.45  # measured 0.38
+    assert refined.size >= 105
+    assert np.median(refined) < 0.2  # measured 0.093
+    assert np.percentile(refined, 90) < 0.45  # measured 0.439
     assert refined.max() < 0.8  # measured 0.68 (dt_rotation_-70, dt_multiple_08)
 
 
@@ -113,8 +113,8 @@ def test_centres_with_the_flagged_ones() -> None:
     """All found centres, flagged included: the median and the count of flagged tags."""
     errors = np.array([d for _, q, d in _matches() if q is not None])
     flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
-    assert np.median(errors) < 0.2  # measured 0.090 (p90 0.453, max 1.56: two thin tags)
-    assert len(flagged) <= 7  # measured 7: tags whose cells are about 1 px across
+    assert np.median(errors) < 0.2  # measured 0.093 (p90 0.451, max 1.01: a thin flagged tag)
+    assert len(flagged) <= 2  # measured 2: thin tags, cells about 1 px across
 
 
 @cache

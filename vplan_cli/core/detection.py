@@ -612,6 +612,10 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
             cell = min(cell, side_cell)
             if final and side_cell < STEP_FIT_BELOW_PX:
                 stepped = _fit_blurred_step(image, H, side, STEP_FIT_CELLS)
+                if stepped is None:  # no step inside the profiles: on cells of about 1 px
+                    # they reach under a pixel; the wide fit of the earlier passes
+                    # (5 of 7 such photograph tags refined, then 0.16..0.63 px off AprilTag 3)
+                    stepped = _fit_blurred_step(image, H, side, (0.9, 0.9))
                 if stepped is None:
                     points = None
                 elif len(sampled) < 6 or 0.5 * side_cell < PLATEAU_SIGMAS * stepped[1]:
