@@ -119,7 +119,7 @@ class DetectorSettings:
     first-pass quad, or contains one's, is the same tag; its corners then serve as another
     start of a failed edge refinement). 2x finds all 72 wide tags (dt_rotation_70's 72 px
     tag turned 70 degrees and a NASA tag 9 px high) and 107 of the 110, no false positive on
-    the photographs or the renders (158 of 192 render tags, 154 with one pass), at 1.37x the
+    the photographs or the renders (158 of 192 render tags, 154 with one pass), at 1.4..1.5x the
     CPU time per photograph. Measured and not taken, as second passes: adaptive-threshold
     constant 12 or 17 (finds dt_rotation_70 only), a window sweep 5..63 step 4 (the same, 4x
     the time), ``polygonalApproxAccuracyRate`` 0.06, ``useAruco3Detection``,
