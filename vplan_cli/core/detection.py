@@ -49,6 +49,14 @@ EDGE_PROFILE_MARGIN = 0.1
 """An edge found in the outer part of its profile (this fraction at either end) is not
 trusted: the profile did not straddle the edge."""
 
+EDGE_LEVEL_CELLS = (0.55, 0.5, 0.45)
+"""Where the black and white levels of the area rule are read, in cells from the edge (the
+border cell's and the quiet-zone cell's middles). Nearer the edge its blur leaks into the
+levels through the bilinear interpolation, by an amount that depends on the edge's phase on
+the pixel grid and does not average out along a side parallel to a pixel axis: reading at
+0.35..0.65 cells put noise-free centres of 5 px cells up to 0.02 px off (40 tilted renders,
+0.7 px blur: RMS 0.0069 -> 0.0046 px, max 0.021 -> 0.011 px; ``benchmarks/bench_recording.py``)."""
+
 EDGE_SPAN = (0.15, 0.85)
 """Part of each side, as fractions of its length, where edge points are sampled (off corners)."""
 
@@ -235,7 +243,13 @@ def find_tags(
         refined = []
         for tag in tags:
             fit = refine_by_edges(image, tag.corners)
-            refined.append(TagQuad(id=tag.id, corners=fit.corners, failure=fit.failure))
+            failure = fit.failure
+            if failure is None:
+                wrong = misread_cells(image, fit.corners, tag.id)
+                if wrong > MAX_MISREAD_CELLS:
+                    failure = f"the refined corners misread {wrong} of 64 cells of the tag"
+                    fit = EdgeFit(tag.corners, failure)
+            refined.append(TagQuad(id=tag.id, corners=fit.corners, failure=failure))
         tags = refined
     return tags
 
@@ -341,7 +355,7 @@ def _side_points(image: np.ndarray, H: np.ndarray, side: int) -> tuple[np.ndarra
     span = float(np.max(np.linalg.norm(outer - inner, axis=1)))
     rho = np.linspace(0.0, 1.0, max(int(np.ceil(span / 0.2)) + 1, 9))
     pts = inner[:, None, :] + rho[None, :, None] * (outer - inner)[:, None, :]
-    levels = np.array([-0.65, -0.5, -0.35, 0.35, 0.5, 0.65]) * cell
+    levels = np.concatenate([-np.asarray(EDGE_LEVEL_CELLS), EDGE_LEVEL_CELLS]) * cell
     lpts = _map(H, base[:, None, :] + levels[None, :, None] * outward[None, None, :])
     every = np.concatenate([pts, lpts], axis=1)
     values = map_coordinates(
@@ -559,6 +573,32 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
         if final:
             break
     return EdgeFit(quad)
+
+
+MAX_MISREAD_CELLS = 8
+"""A refinement whose corners read more of the tag's 8x8 cells wrong than this (at the cell
+centres, threshold halfway between the 10th and 90th percentiles) locked on to another edge.
+Measured on the photographs: correctly refined tags misread at most 5 cells (a 35 px tag);
+a 85 px tag whose raw quad had a corner on the quiet zone's outer corner refined 5.3 px
+off and misreads 12; the two 20 px false detections misread 13 and 16."""
+
+
+def misread_cells(image: np.ndarray, corners: np.ndarray, tag_id: int) -> int:
+    """How many of the 8x8 cells of tag ``tag_id`` (border included) the quad reads wrong."""
+    import cv2
+    from scipy.ndimage import map_coordinates
+
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11)
+    code = cv2.aruco.generateImageMarker(dictionary, tag_id, TAG_CELLS, borderBits=1) > 127
+    try:
+        H = square_homography(corners)
+    except DegenerateGeometryError:
+        return TAG_CELLS * TAG_CELLS
+    g = (np.arange(TAG_CELLS) + 0.5) / TAG_CELLS
+    at = _map(H, np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2))
+    values = map_coordinates(np.asarray(image, float), [at[:, 1], at[:, 0]], order=1, mode="nearest")
+    threshold = (np.percentile(values, 10) + np.percentile(values, 90)) / 2
+    return int(np.sum((values.reshape(code.shape) > threshold) != code))
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
