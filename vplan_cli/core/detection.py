@@ -596,7 +596,9 @@ def misread_cells(image: np.ndarray, corners: np.ndarray, tag_id: int) -> int:
         return TAG_CELLS * TAG_CELLS
     g = (np.arange(TAG_CELLS) + 0.5) / TAG_CELLS
     at = _map(H, np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2))
-    values = map_coordinates(np.asarray(image, float), [at[:, 1], at[:, 0]], order=1, mode="nearest")
+    values = map_coordinates(
+        np.asarray(image, float), [at[:, 1], at[:, 0]], order=1, mode="nearest"
+    )
     threshold = (np.percentile(values, 10) + np.percentile(values, 90)) / 2
     return int(np.sum((values.reshape(code.shape) > threshold) != code))
 
