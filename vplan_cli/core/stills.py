@@ -108,6 +108,17 @@ class StillTracker:
         return list(self.segments)
 
 
+TRIM_FACTOR = 3.0
+"""A frame of a segment whose tags lie further from the segment's median centres than this
+many times the median such distance (RMS over its tags) is trimmed: it was still moving
+(the first or last frames of a hold, below the tracker's per-frame tolerance) or is a bad
+detection. A tag's measurement further than this many times its median distance is dropped.
+For noise alone the distances concentrate near the median: 3x lies far in the tail."""
+
+TRIM_FLOOR_PX = 0.01
+"""Distances below this (px) are never trimmed (noise-free, identical frames)."""
+
+
 @dataclass(frozen=True)
 class SegmentEstimate:
     """Feature points of one segment, each the mean over the frames where it was measured.
@@ -117,34 +128,64 @@ class SegmentEstimate:
         counts: id -> number of frames averaged.
         std_px: id -> standard deviation of the per-frame centres (px, RMS of the two axes).
         unrefined: ids never refined in any frame (their mean is over unrefined centres).
+        trimmed: positions (0-based, in the segment) of the frames left out as moving.
     """
 
     centres: dict[int, np.ndarray]
     counts: dict[int, int]
     std_px: dict[int, float]
     unrefined: tuple[int, ...]
+    trimmed: tuple[int, ...] = ()
+
+
+def moving_frames(frames: list[dict[int, np.ndarray]]) -> tuple[int, ...]:
+    """Frames of a segment that sit away from its median centres: still moving, or bad.
+
+    Each tag's distance from its median centre over the segment is divided by the median
+    of that distance (its own noise scale, at least :data:`TRIM_FLOOR_PX`); a frame whose
+    RMS of these ratios over its tags exceeds :data:`TRIM_FACTOR` is out. For noise alone
+    a ratio exceeds 3 with probability 0.2 % (Rayleigh); a frame that moved by a few times
+    the noise is out. Needs 3 frames at least (else none).
+    """
+    if len(frames) < 3:
+        return ()
+    ids = set().union(*(set(c) for c in frames))
+    median = {i: np.median([c[i] for c in frames if i in c], axis=0) for i in ids}
+    dist = {i: [float(np.linalg.norm(c[i] - median[i])) for c in frames if i in c] for i in ids}
+    scale = {i: max(float(np.median(d)), TRIM_FLOOR_PX) for i, d in dist.items()}
+    score = [
+        np.sqrt(np.mean([np.sum((c[i] - median[i]) ** 2) / scale[i] ** 2 for i in c]))
+        if c
+        else np.inf
+        for c in frames
+    ]
+    return tuple(k for k, z in enumerate(score) if z > TRIM_FACTOR)
 
 
 def segment_estimate(
     frames: list[tuple[dict[int, np.ndarray], set[int]]], min_fraction: float = 0.5
 ) -> SegmentEstimate:
-    """Mean tag centres over the frames of a segment.
+    """Mean tag centres over the frames of a segment, moving frames and outliers trimmed.
 
     Args:
         frames: per frame, (centres by id, ids whose refinement failed there).
         min_fraction: an id must be seen in at least this fraction of the frames.
 
     Returns:
-        The estimate; a refined measurement of an id is preferred: frames where its
+        The estimate. Frames that still move (:func:`moving_frames`) are left out, then
+        each tag's measurements beyond :data:`TRIM_FACTOR` times its median distance from
+        its median; a refined measurement of an id is preferred: frames where its
         refinement failed are left out unless it failed in every frame.
     """
-    ids = sorted(set().union(*(set(c) for c, _ in frames))) if frames else []
+    trimmed = moving_frames([{i: p for i, p in c.items() if i not in bad} for c, bad in frames])
+    kept = [f for k, f in enumerate(frames) if k not in trimmed]
+    ids = sorted(set().union(*(set(c) for c, _ in kept))) if kept else []
     centres: dict[int, np.ndarray] = {}
     counts: dict[int, int] = {}
     spread: dict[int, float] = {}
     unrefined: list[int] = []
     for i in ids:
-        seen = [(c[i], i in bad) for c, bad in frames if i in c]
+        seen = [(c[i], i in bad) for c, bad in kept if i in c]
         if len(seen) < min_fraction * len(frames):
             continue
         good = [p for p, bad in seen if not bad]
@@ -152,7 +193,11 @@ def segment_estimate(
             unrefined.append(i)
             good = [p for p, _ in seen]
         pts = np.asarray(good, dtype=float)
+        if len(pts) >= 3:
+            d = np.linalg.norm(pts - np.median(pts, axis=0), axis=1)
+            inlier = d <= max(TRIM_FACTOR * float(np.median(d)), TRIM_FLOOR_PX)
+            pts = pts[inlier]
         centres[i] = pts.mean(axis=0)
         counts[i] = len(pts)
         spread[i] = float(np.sqrt(np.mean(pts.var(axis=0)))) if len(pts) > 1 else 0.0
-    return SegmentEstimate(centres, counts, spread, tuple(unrefined))
+    return SegmentEstimate(centres, counts, spread, tuple(unrefined), trimmed)
