@@ -342,7 +342,8 @@ def extract(
     with Outputs(inputs=[capture_file]) as outs:
         outs.file(out, "--out")
         for entry in cap.roles().values():
-            outs.input(capture_file.parent / entry.file)
+            for file in entry.frame_files():
+                outs.input(capture_file.parent / file)
         outs.check()
         with about(capture_file):
             images = load_frames(capture_file, cap)

@@ -9,6 +9,12 @@ first and last centres: memory does not grow with the recording.
 
 Averaging the centres over the ``M`` frames of a segment divides the image noise's standard
 deviation by ``sqrt(M)``.
+
+Frames are compared in full-sensor pixels (each frame's ROI offset added), so a camera ROI
+that changes within a hold does not end it and its frames are averaged correctly. A change
+of the camera itself (:class:`FrameGeometry`: sensor size, intrinsics, lens, binning, or an
+image size that changes without a CameraInfo ROI saying where the crop is) ends the run:
+frames of different geometry are never averaged together.
 """
 
 from __future__ import annotations
@@ -53,6 +59,59 @@ class StillSegment:
         return f"{self.start_s:.2f}-{self.end_s:.2f} s"
 
 
+@dataclass(frozen=True)
+class FrameGeometry:
+    """Where a frame's pixels are on the sensor, and the camera that took it.
+
+    Attributes:
+        width: image width, px.
+        height: image height, px.
+        x_offset: the image's column 0 on the full sensor (CameraInfo ROI), px.
+        y_offset: its row 0, px.
+        camera: what must not change for frames to be averaged (sensor size, intrinsics,
+            lens, binning, the ROI's own size), or None without CameraInfo.
+    """
+
+    width: int
+    height: int
+    x_offset: int = 0
+    y_offset: int = 0
+    camera: tuple[object, ...] | None = None
+
+    def describe(self) -> str:
+        """``640x512 at (100, 40)`` (for messages)."""
+        return f"{self.width}x{self.height} at ({self.x_offset}, {self.y_offset})"
+
+    def change_from(self, before: FrameGeometry) -> str | None:
+        """Why a frame of this geometry cannot be averaged with one of ``before``, or None.
+
+        An ROI that moves or resizes is fine when CameraInfo says so (the offsets put both
+        in full-sensor pixels); the camera changing, or the image size changing without a
+        CameraInfo ROI that changes with it, is not.
+        """
+        if self.camera != before.camera:
+            return "the camera changed (CameraInfo size, K, D, binning or ROI)"
+        if self.camera is None and (self.width, self.height) != (before.width, before.height):
+            return (
+                f"the image size changed from {before.width}x{before.height} to "
+                f"{self.width}x{self.height} without a CameraInfo ROI saying where"
+            )
+        return None
+
+
+@dataclass(frozen=True)
+class GeometryChange:
+    """A frame where the geometry changed (:meth:`FrameGeometry.change_from`)."""
+
+    index: int
+    time_s: float
+    why: str
+
+    def describe(self) -> str:
+        """``at 12.30 s (message 123): why``."""
+        return f"at {self.time_s:.2f} s (message {self.index}): {self.why}"
+
+
 def _largest_motion(a: dict[int, np.ndarray], b: dict[int, np.ndarray]) -> float:
     """Largest displacement between two frames' centres over their common ids (inf if none)."""
     common = a.keys() & b.keys()
@@ -77,12 +136,31 @@ class StillTracker:
         self.min_still_s = min_still_s
         self.tolerance_px = tolerance_px
         self.segments: list[StillSegment] = []
+        self.changes: list[GeometryChange] = []
         self._run: tuple[int, float, dict[int, np.ndarray]] | None = None
         self._last: tuple[int, float, dict[int, np.ndarray]] | None = None
+        self._geometry: FrameGeometry | None = None
 
-    def add(self, index: int, time_s: float, centres: dict[int, np.ndarray]) -> None:
-        """Feed one frame: its index, time (s) and tag centres by id (may be empty)."""
+    def add(
+        self,
+        index: int,
+        time_s: float,
+        centres: dict[int, np.ndarray],
+        geometry: FrameGeometry | None = None,
+    ) -> None:
+        """Feed one frame: its index, time (s), full-sensor tag centres by id (may be empty).
+
+        A frame whose ``geometry`` cannot be averaged with the previous frame's ends the
+        run (recorded in :attr:`changes`).
+        """
         still = False
+        if geometry is not None:
+            why = None if self._geometry is None else geometry.change_from(self._geometry)
+            self._geometry = geometry
+            if why is not None:
+                self.changes.append(GeometryChange(index, time_s, why))
+                self._close()
+                self._last = None
         if self._last is not None and self._run is not None and centres:
             still = (
                 _largest_motion(centres, self._last[2]) < self.tolerance_px

@@ -12,7 +12,7 @@ from pathlib import Path, PurePosixPath
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, FiniteFloat, field_validator
+from pydantic import Field, FiniteFloat, field_validator, model_validator
 
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.common import SENSOR_BOUND, Matrix3, Model, Radians
@@ -54,6 +54,15 @@ class CameraRecord(Model):
     frame_id: str | None = None
 
 
+class FrameRoi(Model):
+    """One frame's size and its place on the sensor (a camera ROI that changes in a segment)."""
+
+    width: Side
+    height: Side
+    x_offset: Offset = 0
+    y_offset: Offset = 0
+
+
 class StillSegmentRecord(Model):
     """The still segment of a continuous recording that a role's frames come from."""
 
@@ -65,6 +74,20 @@ class StillSegmentRecord(Model):
         description="every frame's image file, relative to the capture file, in time order "
         "(the first is the image's ``file``); extract averages them"
     )
+    frame_rois: list[FrameRoi] | None = Field(
+        default=None,
+        description="only when the camera ROI changes within the segment: every frame's size "
+        "and ROI offsets, in the order of ``frames`` (extract puts each frame's centres in "
+        "full-sensor pixels with its own offsets); absent: every frame is the image's "
+        "``width``, ``height`` and ``roi``",
+    )
+
+    @model_validator(mode="after")
+    def _one_roi_per_frame(self) -> StillSegmentRecord:
+        if self.frame_rois is not None and len(self.frame_rois) != len(self.frames):
+            msg = f"frame_rois has {len(self.frame_rois)} entries for {len(self.frames)} frames"
+            raise ValueError(msg)
+        return self
 
     @field_validator("frames")
     @classmethod
@@ -103,6 +126,19 @@ class CapturedImage(Model):
     def frame_files(self) -> list[str]:
         """The image files of this role: every frame of its segment, else ``file`` alone."""
         return list(self.segment.frames) if self.segment is not None else [self.file]
+
+    def frame_rois(self) -> list[FrameRoi]:
+        """Every frame's size and ROI offsets, in the order of :meth:`frame_files`."""
+        seg = self.segment
+        if seg is not None and seg.frame_rois is not None:
+            return list(seg.frame_rois)
+        own = FrameRoi(
+            width=self.width,
+            height=self.height,
+            x_offset=self.roi.x_offset,
+            y_offset=self.roi.y_offset,
+        )
+        return [own] * len(self.frame_files())
 
     @field_validator("file")
     @classmethod
@@ -285,8 +321,14 @@ def load_image(
         msg = f"images.{role}: {name} is not an 8-bit image ({image.dtype})"
         raise InputError(msg, capture_path)
     h, w = image.shape[:2]
-    if (w, h) != (entry.width, entry.height):
-        msg = f"images.{role}: {name} is {w}x{h}, the capture says {entry.width}x{entry.height}"
+    size = (entry.width, entry.height)
+    if file is not None:
+        size = {
+            f: (r.width, r.height)
+            for f, r in zip(entry.frame_files(), entry.frame_rois(), strict=True)
+        }.get(file, size)
+    if (w, h) != size:
+        msg = f"images.{role}: {name} is {w}x{h}, the capture says {size[0]}x{size[1]}"
         raise InputError(msg, capture_path)
     return np.asarray(image)
 

@@ -126,6 +126,8 @@ class CameraInfoRecord:
     distortion_model: str
     D: tuple[float, ...]
     frame_id: str
+    roi_size: tuple[int, int] = (0, 0)
+    binning: tuple[int, int] = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -383,6 +385,8 @@ def camera_info_record(msg: Any) -> CameraInfoRecord:
         distortion_model=str(msg.distortion_model),
         D=tuple(float(x) for x in (d if d is not None else ())),
         frame_id=str(msg.header.frame_id),
+        roi_size=(int(msg.roi.width), int(msg.roi.height)),
+        binning=(int(getattr(msg, "binning_x", 0)), int(getattr(msg, "binning_y", 0))),
     )
 
 

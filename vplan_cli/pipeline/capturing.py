@@ -53,55 +53,18 @@ def capture(
         InputError: a missing or unreadable bag or topic, a wrong message type, a frame out
             of range, bad image data, a required role missing.
     """
-    from vplan_cli.io.capture import (
-        CameraRecord,
-        CapturedImage,
-        CaptureSource,
-        Roi,
-        capture_of,
-        encode_png,
-    )
+    from vplan_cli.io.capture import capture_of
     from vplan_cli.io.imagebag import read_bag_frames
+    from vplan_cli.io.still_capture import bag_source, captured_image, image_file
 
     read = read_bag_frames(bag, topic, frames, camera_info, progress)
     entries = {}
     files = {}
     for role, got in read.frames.items():
-        if got.encoded is not None:
-            name = f"{role}.{'png' if got.encoding == 'png' else 'jpg'}"
-            files[name] = got.encoded
-        else:
-            name = f"{role}.png"
-            files[name] = encode_png(got.image)
-        cam = got.camera
-        entries[role] = CapturedImage(
-            file=name,
-            width=int(got.image.shape[1]),
-            height=int(got.image.shape[0]),
-            encoding=got.encoding,
-            roi=Roi(x_offset=got.roi_offset[0], y_offset=got.roi_offset[1]),
-            index=got.index,
-            stamp_ns=got.stamp_ns,
-            bag_time_s=got.bag_time_s,
-            camera=None
-            if cam is None
-            else CameraRecord(
-                width=cam.width,
-                height=cam.height,
-                K=None if cam.K is None else cam.K.tolist(),
-                distortion_model=cam.distortion_model,
-                D=list(cam.D),
-                frame_id=cam.frame_id,
-            ),
-        )
-    source = CaptureSource(
-        kind="bag",
-        bag=str(bag),
-        storage=read.storage,
-        topic=topic,
-        message_type=read.message_type,
-        camera_info_topic=camera_info,
-    )
+        name, data = image_file(got, role)
+        files[name] = data
+        entries[role] = captured_image(got, name)
+    source = bag_source(bag, topic, read.storage, read.message_type, camera_info)
     return CapturedFrames(capture=capture_of(entries, source), files=files, read=read)
 
 

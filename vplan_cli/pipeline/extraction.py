@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
 
@@ -54,20 +54,43 @@ def load_images(capture_file: Path, capture: Capture) -> dict[str, np.ndarray]:
     return {role: load_image(capture_file, role, e) for role, e in capture.roles().items()}
 
 
-def load_frames(capture_file: Path, capture: Capture) -> dict[str, list[np.ndarray]]:
-    """Every frame of every role.
+class SegmentFrames(Sequence[np.ndarray]):
+    """The frames of one role, read from their files one at a time when indexed (bounded memory).
 
-    The frames of its still segment (``capture --still``), else its one image.
-
-    Raises:
+    Raises (when indexed):
         InputError: a missing or unreadable image, or one not the size the capture says.
     """
-    from vplan_cli.io.capture import load_image
 
-    return {
-        role: [load_image(capture_file, role, e, file) for file in e.frame_files()]
-        for role, e in capture.roles().items()
-    }
+    def __init__(self, capture_file: Path, role: str, entry: CapturedImage) -> None:
+        """The frames of ``entry`` (``role``) of the capture file ``capture_file``."""
+        self.capture_file = capture_file
+        self.role = role
+        self.entry = entry
+        self.files = entry.frame_files()
+
+    def __len__(self) -> int:
+        """Frames in the segment (1 for a single image)."""
+        return len(self.files)
+
+    @overload
+    def __getitem__(self, k: int) -> np.ndarray: ...
+    @overload
+    def __getitem__(self, k: slice) -> list[np.ndarray]: ...
+    def __getitem__(self, k: int | slice) -> np.ndarray | list[np.ndarray]:
+        """Frame ``k``, read now."""
+        from vplan_cli.io.capture import load_image
+
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        return load_image(self.capture_file, self.role, self.entry, self.files[k])
+
+
+def load_frames(capture_file: Path, capture: Capture) -> dict[str, SegmentFrames]:
+    """Every frame of every role, each read when it is measured (one at a time).
+
+    The frames of its still segment (``capture --still``), else its one image.
+    """
+    return {role: SegmentFrames(capture_file, role, e) for role, e in capture.roles().items()}
 
 
 @dataclass(frozen=True)
@@ -98,8 +121,10 @@ def role_centres(
     With the camera's ``lens`` each tag's diagonals are intersected in its ideal pixels
     (where the tag's image is a true perspective quad) and the centre is distorted back.
 
-    A segment's centre of a tag is the mean over the frames where it was refined
-    (:func:`vplan_cli.core.stills.segment_estimate`): the noise shrinks as 1/sqrt(frames).
+    A segment's centre of a tag is the mean over the frames where it was refined, moving
+    frames and outliers trimmed (:func:`vplan_cli.core.stills.segment_estimate`): the noise
+    shrinks as 1/sqrt(frames). Each frame's centres are put in full-sensor pixels with its
+    own ROI offsets (a camera ROI that changed within the segment).
 
     Raises:
         InputError: a frame with a tag id seen twice; no tag at all.
@@ -107,11 +132,13 @@ def role_centres(
     from vplan_cli.core.detection import detect_tags, diagonal_intersection, to_grey
     from vplan_cli.core.stills import segment_estimate
 
-    offset = np.array([entry.roi.x_offset, entry.roi.y_offset], dtype=float)
     files = entry.frame_files()
+    rois = entry.frame_rois() if len(frames) == len(files) else []
     per_frame: list[tuple[dict[int, np.ndarray], set[int]]] = []
     reasons: dict[int, str] = {}
     for k, image in enumerate(frames):
+        roi = rois[k] if rois else entry.roi
+        offset = np.array([roi.x_offset, roi.y_offset], dtype=float)
         found = detect_tags(to_grey(image), refinement)
         if found.duplicates:
             dup = list(found.duplicates)
@@ -153,7 +180,7 @@ def measure_roles(
     out = {}
     for role, entry in capture.roles().items():
         got = images[role]
-        frames = [got] if isinstance(got, np.ndarray) else list(got)
+        frames: Sequence[np.ndarray] = [got] if isinstance(got, np.ndarray) else got
         out[role] = role_centres(role, entry, frames, refinement, lens)
     return out
 
