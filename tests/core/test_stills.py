@@ -112,3 +112,57 @@ def test_timeline_starts_and_stops_at_rest_and_interpolates_poses() -> None:
     with pytest.raises(InputError, match="positive") as err:
         Timeline(("a",), 0.0, 1.0, 1.0)
     assert err.value.setting == "fps"
+
+
+@given(seed=st.integers(0, 10_000), tags=st.integers(4, 8), frames=st.integers(10, 30))
+@settings(max_examples=25, deadline=None)
+def test_noise_alone_trims_almost_nothing_and_moving_ends_are_trimmed(
+    seed: int, tags: int, frames: int
+) -> None:
+    """A hold of 4..8 tags with 0.03 px of noise; then its first and last frames moved 0.2 px.
+
+    0.2 px per frame is under the tracker's 0.25 px tolerance (the tracker keeps them), and
+    seven times the noise: their mean would be biased by 0.4 / frames px.
+    """
+    from vplan_cli.core.stills import moving_frames
+
+    rng = np.random.default_rng(seed)
+    true = rng.uniform(100, 900, (tags, 2))
+    noisy = [true + rng.normal(0, 0.03, (tags, 2)) for _ in range(frames)]
+    hold = [{i: p[i] for i in range(tags)} for p in noisy]
+    assert len(moving_frames(hold)) <= max(1, frames // 10)
+    push = np.array([0.2, 0.0])
+    moved = [dict(f) for f in hold]
+    moved[0] = {i: p + push for i, p in hold[0].items()}
+    moved[-1] = {i: p + push for i, p in hold[-1].items()}
+    trimmed = moving_frames(moved)
+    assert 0 in trimmed
+    assert frames - 1 in trimmed
+    est = segment_estimate([(f, set()) for f in moved])
+    err = np.array([est.centres[i] - true[i] for i in range(tags)])
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 3 * 0.03 * np.sqrt(2 / (frames - 2))
+
+
+def test_the_tracker_ends_a_run_where_the_camera_changes_not_where_the_roi_moves() -> None:
+    from vplan_cli.core.stills import FrameGeometry
+
+    tracker = StillTracker(min_still_s=1.0, tolerance_px=0.25)
+    centre = {0: np.array([300.0, 200.0])}
+    camera = (1280, 1024, (0, 0), (1000.0,), "plumb_bob", ())
+    zoomed = (1280, 1024, (0, 0), (1100.0,), "plumb_bob", ())
+    for n in range(40):  # full-sensor centres do not move; the ROI moves at frame 5
+        roi = (0, 0) if n < 5 else (16, 8)
+        cam = camera if n < 25 else zoomed  # the camera changes at 2.5 s
+        tracker.add(n, n / 10, centre, FrameGeometry(640, 512, *roi, cam, (640, 512)))
+    segments = tracker.finish()
+    assert [(s.first, s.last) for s in segments] == [(0, 24), (25, 39)]
+    assert len(tracker.changes) == 1
+    change = tracker.changes[0]
+    assert (change.index, change.time_s) == (25, 2.5)
+    assert "camera changed" in change.describe()
+    # without CameraInfo, an image size change is a crop of unknown place: the run ends
+    blind = StillTracker(min_still_s=0.5, tolerance_px=0.25)
+    for n in range(20):
+        blind.add(n, n / 10, centre, FrameGeometry(640 if n < 10 else 600, 512))
+    assert [(s.first, s.last) for s in blind.finish()] == [(0, 9), (10, 19)]
+    assert "image size changed from 640x512 to 600x512" in blind.changes[0].why

@@ -69,7 +69,8 @@ class FrameGeometry:
         x_offset: the image's column 0 on the full sensor (CameraInfo ROI), px.
         y_offset: its row 0, px.
         camera: what must not change for frames to be averaged (sensor size, intrinsics,
-            lens, binning, the ROI's own size), or None without CameraInfo.
+            lens, binning), or None without CameraInfo.
+        roi_size: the CameraInfo ROI's width and height ((0, 0): none given).
     """
 
     width: int
@@ -77,6 +78,7 @@ class FrameGeometry:
     x_offset: int = 0
     y_offset: int = 0
     camera: tuple[object, ...] | None = None
+    roi_size: tuple[int, int] = (0, 0)
 
     def describe(self) -> str:
         """``640x512 at (100, 40)`` (for messages)."""
@@ -85,17 +87,21 @@ class FrameGeometry:
     def change_from(self, before: FrameGeometry) -> str | None:
         """Why a frame of this geometry cannot be averaged with one of ``before``, or None.
 
-        An ROI that moves or resizes is fine when CameraInfo says so (the offsets put both
-        in full-sensor pixels); the camera changing, or the image size changing without a
-        CameraInfo ROI that changes with it, is not.
+        An ROI that moves or resizes is fine when CameraInfo says so (its ROI is the image's
+        size in both frames: the offsets put both in full-sensor pixels); the camera
+        changing, or the image size changing without such a ROI, is not.
         """
         if self.camera != before.camera:
-            return "the camera changed (CameraInfo size, K, D, binning or ROI)"
-        if self.camera is None and (self.width, self.height) != (before.width, before.height):
-            return (
-                f"the image size changed from {before.width}x{before.height} to "
-                f"{self.width}x{self.height} without a CameraInfo ROI saying where"
+            return "the camera changed (CameraInfo size, K, D or binning)"
+        if (self.width, self.height) != (before.width, before.height):
+            said = self.camera is not None and all(
+                g.roi_size == (g.width, g.height) for g in (self, before)
             )
+            if not said:
+                return (
+                    f"the image size changed from {before.width}x{before.height} to "
+                    f"{self.width}x{self.height} without a CameraInfo ROI saying where"
+                )
         return None
 
 

@@ -129,15 +129,13 @@ def bag_source(
 def frame_geometry(got: BagImage) -> FrameGeometry:
     """A frame's size, its ROI offsets and what identifies the camera (see FrameGeometry)."""
     cam = got.camera
-    camera: tuple[object, ...] | None = None
-    if cam is not None:
-        K = None if cam.K is None else tuple(cam.K.ravel().tolist())
-        sensor = (cam.width, cam.height, cam.binning, cam.roi_size)
-        camera = (*sensor, K, cam.distortion_model, cam.D)
-        if cam.roi_size == (0, 0):  # no ROI size recorded: the image size must not change
-            camera = (*camera, got.image.shape[1], got.image.shape[0])
     h, w = got.image.shape[:2]
-    return FrameGeometry(w, h, got.roi_offset[0], got.roi_offset[1], camera)
+    if cam is None:
+        return FrameGeometry(w, h)
+    K = None if cam.K is None else tuple(cam.K.ravel().tolist())
+    camera = (cam.width, cam.height, cam.binning, K, cam.distortion_model, cam.D)
+    x0, y0 = got.roi_offset
+    return FrameGeometry(w, h, x0, y0, camera, cam.roi_size)
 
 
 def find_still_segments(
