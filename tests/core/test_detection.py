@@ -185,3 +185,63 @@ def test_to_grey_takes_mono_bgr_and_bgra() -> None:
     assert to_grey(bgr)[0, 0] == pytest.approx(0.587 * 200, abs=1)
     assert to_grey(np.dstack([bgr, np.full((4, 4), 255, np.uint8)]))[0, 0] == to_grey(bgr)[0, 0]
     assert to_grey(bgr[..., 1]).shape == (4, 4)
+
+
+@given(
+    cell=st.floats(4.8, 7.0),
+    turn=st.floats(-4.0, 4.0),
+    quarter=st.integers(0, 3),
+    phase=st.tuples(st.floats(0, 1), st.floats(0, 1)),
+)
+@settings(max_examples=12, deadline=None)
+def test_sides_near_a_pixel_axis_are_not_biased_by_the_pixel_phase(
+    cell: float, turn: float, quarter: int, phase: tuple[float, float]
+) -> None:
+    """A tag within 4 degrees of a pixel axis, at any sub-pixel phase: centre within 0.01 px.
+
+    Noise-free renders (supersample 16, 0.7 px blur, not quantised). Such sides keep one phase on the pixel grid along their length, so a phase-dependent
+    error does not average out. With the levels read at 0.35..0.65 cells the edge's blur
+    leaked into them: measured max 0.024 px over 64 such tags (0.0063 px now).
+    """
+    import cv2
+
+    from vplan_cli.core.rendering import tag_pattern
+
+    a = math.radians(turn + 90 * quarter)
+    H = np.array(
+        [
+            [cell * math.cos(a), -cell * math.sin(a), 0],
+            [cell * math.sin(a), cell * math.cos(a), 0],
+            [0, 0, 1.0],
+        ]
+    )
+    outline = apply_homography(H, np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]]))
+    H[:2, 2] = 8 - outline.min(axis=0) + np.array(phase)
+    size = int(apply_homography(H, np.array([[0.0, 0], [10, 0], [10, 10], [0, 10]])).max()) + 9
+    irradiance = render_tags(
+        size, size, [TagView(id=7, pattern=tag_pattern(7), H=H, depth=1.0)], 110.0, 16
+    )
+    image = cv2.GaussianBlur(irradiance.astype(np.float32), (0, 0), 0.7).astype(float)
+    exact = apply_homography(H, np.array([[1.0, 1], [9, 1], [9, 9], [1, 9]]))
+    fit = refine_by_edges(
+        image, exact + np.array([[0.3, -0.2], [-0.25, 0.3], [0.2, 0.25], [-0.3, -0.3]])
+    )
+    assert fit.failure is None
+    err = np.linalg.norm(diagonal_intersection(fit.corners) - diagonal_intersection(exact))
+    assert err < 0.01
+
+
+def test_a_refinement_locked_on_another_edge_misreads_the_cells() -> None:
+    """The refined corners must read the tag's own code; a quad one corner 2 cells off does not."""
+    from vplan_cli.core.detection import MAX_MISREAD_CELLS, misread_cells
+    from vplan_cli.core.rendering import tag_pattern
+
+    H = np.array([[6.0, 0.0, 20.3], [0.0, 6.0, 15.6], [0.0, 0.0, 1.0]])
+    view = TagView(id=21, pattern=tag_pattern(21), H=H, depth=1.0)
+    image = sensor_image(render_tags(100, 100, [view], 110.0), 0.7, 2.0, np.random.default_rng(0))
+    exact = apply_homography(H, np.array([[1.0, 1], [9, 1], [9, 9], [1, 9]]))
+    assert misread_cells(image, exact, 21) == 0
+    off = exact.copy()
+    off[2] += [12.0, 12.0]  # bottom-right corner two cells out
+    assert misread_cells(image, off, 21) > MAX_MISREAD_CELLS
+    assert misread_cells(image, exact, 3) > MAX_MISREAD_CELLS  # another id's code
