@@ -9,6 +9,7 @@ rgb8) or ``sensor_msgs/msg/CompressedImage`` (png, jpeg) on the image topic, and
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -559,6 +560,22 @@ def _read(
 # Streaming
 
 
+def _info_key(record: CameraInfoRecord) -> tuple[object, ...]:
+    """What a CameraInfo says, comparable (its K as bytes)."""
+    K = None if record.K is None else record.K.tobytes()
+    return (
+        record.width,
+        record.height,
+        record.roi_offset,
+        record.roi_size,
+        record.binning,
+        K,
+        record.distortion_model,
+        record.D,
+        record.frame_id,
+    )
+
+
 def stream_bag_images(
     path: Path,
     topic: str,
@@ -570,23 +587,33 @@ def stream_bag_images(
 
     The first item is the topic's :class:`TopicInfo`; then one :class:`BagImage` per message
     for which ``wanted(index)`` is true (every message when ``wanted`` is None). The
-    camera-info topic, when given, is read first (its messages are small) and each frame
-    gets the CameraInfo nearest in time.
+    camera-info topic, when given, is read first (each message decoded, only its time and
+    each distinct content kept) and each frame gets the CameraInfo nearest in time.
 
     Raises:
         InputError: as :func:`read_bag_frames`, every message starting with the bag's path.
     """
     with open_reader(path) as reader:
         found = _image_topics(reader, path, topic, camera_info_topic)
-        infos = [
-            (int(t), bytes(raw))
-            for _, t, raw in (reader.messages(connections=found.info) if found.info else ())
-        ]
-        info_times = np.array([t for t, _ in infos], dtype=np.int64)
+        # Every CameraInfo is decoded once; only its time and the index of its content are
+        # kept (12 bytes a message), each distinct content once: memory does not grow with
+        # the recording's length beyond that.
+        times = array("q")
+        which = array("l")
+        records: list[CameraInfoRecord] = []
+        last_key: tuple[object, ...] | None = None
+        for _, t, raw in reader.messages(connections=found.info) if found.info else ():
+            record = _camera(reader, path, camera_info_topic, raw)
+            key = _info_key(record)
+            if key != last_key:
+                records.append(record)
+                last_key = key
+            times.append(int(t))
+            which.append(len(records) - 1)
+        info_times = np.frombuffer(times, dtype=np.int64) if times else np.zeros(0, np.int64)
         count = sum(int(c.msgcount) for c in found.image)
         start_ns = int(reader.start_time)
         yield TopicInfo(stored_as(path), found.message_type, count, start_ns, int(reader.end_time))
-        cached: tuple[int, CameraInfoRecord] | None = None
         for index, (_, time_ns, raw) in enumerate(reader.messages(connections=found.image)):
             if progress is not None:
                 progress(index + 1, count)
@@ -596,11 +623,8 @@ def stream_bag_images(
                 reader, path, raw, found.message_type, f"{topic} message {index}"
             )
             camera = None
-            if infos:
-                k = int(np.argmin(np.abs(info_times - int(time_ns))))
-                if cached is None or cached[0] != k:
-                    cached = (k, _camera(reader, path, camera_info_topic, infos[k][1]))
-                camera = cached[1]
+            if records:
+                camera = records[which[int(np.argmin(np.abs(info_times - int(time_ns))))]]
             yield BagImage(
                 image=image,
                 encoded=encoded,
