@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -164,13 +164,17 @@ bench-accuracy: $(STAMP)  # several minutes: each study says when it starts
 	@echo "bench-accuracy 1/4: markers, photos, recording (bench_markers.py, bench_recording.py)" >&2
 	$(PY) benchmarks/bench_markers.py
 	$(PY) benchmarks/bench_markers.py --photos
-	$(PY) benchmarks/bench_recording.py
+	$(PY) benchmarks/bench_recording.py --decompose 6 --seed 1
 	@echo "bench-accuracy 2/4: noise (benchmarks/bench_noise.py)" >&2
 	$(PY) benchmarks/bench_noise.py
 	@echo "bench-accuracy 3/4: learning motions (benchmarks/learning_motions.py)" >&2
 	$(PY) benchmarks/learning_motions.py
 	@echo "bench-accuracy 4/4: centres (benchmarks/compare_centres.py)" >&2
 	$(PY) benchmarks/compare_centres.py
+
+## A continuous recording (issue 8): the CLI chain, then where the residual comes from.
+bench-recording: $(STAMP)  # about 3 minutes
+	$(PY) benchmarks/bench_recording.py --decompose 6 --seed 1
 
 bench-lens: $(STAMP)
 	$(PY) benchmarks/bench_lens.py
