@@ -189,18 +189,23 @@ def _hold_frames(
 def test_a_camera_roi_that_moves_within_a_hold_is_averaged_in_full_sensor_pixels(
     vplan: Vplan, recording: Path, tmp_path: Path
 ) -> None:
-    """Halfway through every hold the camera's ROI becomes a crop at (16, 8).
+    """In every hold the camera's ROI becomes a crop at (16, 8); the first frame still settles.
 
-    One segment per hold, every frame's ROI recorded, and the centres those of the full
-    frames (the crop's centres plus its offsets, not mixed with uncropped ones).
+    The first frame is 0.2 px off (under the tracker's 0.25 px). One segment per hold, every frame's ROI recorded; the settling frame trimmed with a
+    warning; the centres those of the full frames (the crop's centres plus its offsets).
     """
+    import cv2
+
     from vplan_cli.io.imagebag import Frame, write_image_bag
 
     sim = recording / "sim"
     roles = ["initial", "translated", "desired"]
     frames = []
-    for k, (_, image, stamp) in enumerate(_hold_frames(sim, roles, 4, int(0.25e9))):
-        crop = k % 4 >= 2
+    for k, (_, image, stamp) in enumerate(_hold_frames(sim, roles, 5, int(0.25e9))):
+        if k % 5 == 0:
+            shift = np.array([[1.0, 0.0, 0.2], [0.0, 1.0, 0.0]])
+            image = cv2.warpAffine(image, shift, image.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
+        crop = k % 5 >= 3
         frames.append(
             Frame(
                 image=image[8:, 16:] if crop else image,
@@ -214,21 +219,26 @@ def test_a_camera_roi_that_moves_within_a_hold_is_averaged_in_full_sensor_pixels
     cap = tmp_path / "cap"
     result = vplan(
         "capture", bag, "--topic", IMAGE_TOPIC, "--camera-info", CAMERA_INFO_TOPIC,
-        "--still", ",".join(roles), "--min-still", "0.7", "--out", cap,
+        "--still", ",".join(roles), "--min-still", "0.9", "--out", cap,
     )  # fmt: skip
     assert result.code == 0, result.err
     entries = json.loads((cap / "capture.json").read_text())["images"]
     for role in roles:
         rois = entries[role]["segment"]["frame_rois"]
-        assert [(r["x_offset"], r["y_offset"], r["width"]) for r in rois] == [(0, 0, 512)] * 2 + [
+        assert [(r["x_offset"], r["y_offset"], r["width"]) for r in rois] == [(0, 0, 512)] * 3 + [
             (16, 8, 496)
         ] * 2
-    assert vplan("extract", cap / "capture.json", "--out", tmp_path / "f.json").code == 0
+    result = vplan("extract", cap / "capture.json", "--out", tmp_path / "f.json")
+    assert result.code == 0, result.err
+    for role in roles:
+        first = entries[role]["segment"]["frames"][0]
+        assert f"images.{role}: 1 of 5 frames of the segment left out" in result.err
+        assert f"(still moving?): {first}" in result.err
     assert vplan("extract", sim / "capture.json", "--out", tmp_path / "one.json").code == 0
     got = json.loads((tmp_path / "f.json").read_text())["images"]
     one = json.loads((tmp_path / "one.json").read_text())["images"]
     for role in roles:
-        assert got[role]["frames"] == 4
+        assert got[role]["frames"] == 5
         a = np.array([(p["u"], p["v"]) for p in got[role]["points"]])
         b = np.array([(p["u"], p["v"]) for p in one[role]["points"]])
         assert np.abs(a - b).max() < 1e-6  # the crop's detections are the full frame's

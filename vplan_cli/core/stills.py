@@ -196,8 +196,14 @@ TRIM_FACTOR = 3.0
 """A frame of a segment whose tags lie further from the segment's median centres than this
 many times the median such distance (RMS over its tags) is trimmed: it was still moving
 (the first or last frames of a hold, below the tracker's per-frame tolerance) or is a bad
-detection. A tag's measurement further than this many times its median distance is dropped.
-For noise alone the distances concentrate near the median: 3x lies far in the tail."""
+detection. For noise alone the distances concentrate near the median: 3x lies far in the tail."""
+
+TAG_TRIM_FACTOR = 5.0
+"""A tag's measurement further from its median over the segment than this many times its
+median such distance is dropped (a bad detection). Larger than :data:`TRIM_FACTOR`: one
+tag's distances are not averaged over tags, and with a dozen frames the median distance
+from the sample median runs low (at 3 grey levels, 13 frames: legitimate measurements up to
+4x it were seen; a bad detection is tens of times the noise)."""
 
 TRIM_FLOOR_PX = 0.01
 """Distances below this (px) are never trimmed (noise-free, identical frames)."""
@@ -257,8 +263,8 @@ def segment_estimate(
 
     Returns:
         The estimate. Frames that still move (:func:`moving_frames`) are left out, then
-        each tag's measurements beyond :data:`TRIM_FACTOR` times its median distance from
-        its median; a refined measurement of an id is preferred: frames where its
+        each tag's measurements beyond :data:`TAG_TRIM_FACTOR` times its median distance
+        from its median; a refined measurement of an id is preferred: frames where its
         refinement failed are left out unless it failed in every frame.
     """
     trimmed = moving_frames([{i: p for i, p in c.items() if i not in bad} for c, bad in frames])
@@ -279,7 +285,7 @@ def segment_estimate(
         pts = np.asarray(good, dtype=float)
         if len(pts) >= 3:
             d = np.linalg.norm(pts - np.median(pts, axis=0), axis=1)
-            inlier = d <= max(TRIM_FACTOR * float(np.median(d)), TRIM_FLOOR_PX)
+            inlier = d <= max(TAG_TRIM_FACTOR * float(np.median(d)), TRIM_FLOOR_PX)
             pts = pts[inlier]
         centres[i] = pts.mean(axis=0)
         counts[i] = len(pts)

@@ -102,11 +102,13 @@ class RoleCentres:
         unrefined: id -> why its sub-pixel refinement failed (in every frame of a segment):
             its centre comes from the detector's own corners.
         frames: frames measured.
+        trimmed: the files of the segment's frames left out as still moving (or bad).
     """
 
     centres: dict[int, np.ndarray]
     unrefined: dict[int, str]
     frames: int
+    trimmed: tuple[str, ...] = ()
 
 
 def role_centres(
@@ -163,7 +165,8 @@ def role_centres(
         return RoleCentres(only, {i: reasons[i] for i in sorted(bad)}, 1)
     est = segment_estimate(per_frame)
     unrefined = {i: reasons.get(i, "refinement failed") for i in est.unrefined}
-    return RoleCentres(est.centres, unrefined, len(per_frame))
+    trimmed = tuple(files[k] if k < len(files) else str(k) for k in est.trimmed)
+    return RoleCentres(est.centres, unrefined, len(per_frame), trimmed)
 
 
 def measure_roles(
@@ -234,6 +237,12 @@ def extract(
     camera = lens_of_capture({r: e.camera for r, e in capture.roles().items()})
     measured = measure_roles(capture, images, refinement, None if camera is None else camera.lens())
     for role, got in measured.items():
+        if got.trimmed:
+            warner(warn)(
+                f"images.{role}: {len(got.trimmed)} of {got.frames} frames of the segment left "
+                f"out, their tags away from the others' (still moving?): "
+                f"{', '.join(got.trimmed)}"
+            )
         if got.unrefined:
             reasons = "; ".join(f"tag {i}: {why}" for i, why in sorted(got.unrefined.items()))
             warner(warn)(
