@@ -3,9 +3,9 @@
 The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
 (pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
 default settings (``benchmarks/bench_markers.py --photos``): 107 of the 110 reference tags
-found, all 72 that are at least 20 px wide; the 105 refined centres within median 0.093 px,
-p90 0.44 px, max 0.68 px of AprilTag 3's (all 107, the 2 flagged unrefined included:
-median 0.093, p90 0.451, max 1.01 px). The 19 other detections are real tags AprilTag 3
+found, all 72 that are at least 20 px wide; the 105 refined centres within median 0.085 px,
+p90 0.43 px, max 0.70 px of AprilTag 3's (all 107, the 2 flagged unrefined included:
+median 0.085, p90 0.449, max 1.01 px). The 19 other detections are real tags AprilTag 3
 misses, checked by eye and listed in ``more_tags.json`` (22 tags: ``--refine apriltag``
 finds 3 more).
 """
@@ -104,16 +104,16 @@ def test_refined_centres_agree_with_apriltag3() -> None:
     assert len(found) >= 107
     refined = np.array([d for q, d in found if q.failure is None])
     assert refined.size >= 105
-    assert np.median(refined) < 0.2  # measured 0.093
-    assert np.percentile(refined, 90) < 0.45  # measured 0.439
-    assert refined.max() < 0.8  # measured 0.68 (dt_rotation_-70, dt_multiple_08)
+    assert np.median(refined) < 0.2  # measured 0.085
+    assert np.percentile(refined, 90) < 0.45  # measured 0.430
+    assert refined.max() < 0.8  # measured 0.70
 
 
 def test_centres_with_the_flagged_ones() -> None:
     """All found centres, flagged included: the median and the count of flagged tags."""
     errors = np.array([d for _, q, d in _matches() if q is not None])
     flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
-    assert np.median(errors) < 0.2  # measured 0.093 (p90 0.451, max 1.01: a thin flagged tag)
+    assert np.median(errors) < 0.2  # measured 0.085 (p90 0.449, max 1.01: a thin flagged tag)
     assert len(flagged) <= 2  # measured 2: thin tags, cells about 1 px across
 
 
@@ -205,8 +205,8 @@ def test_centres_under_foreshortening(tilt_deg: int) -> None:
         april = detect_tags(image, Refinement.apriltag)
         if 5 in april.corners:
             corrected.append(april.centres()[5] - truth)
-    # Measured (these 4 draws per tilt): max 0.023 px at 40, 0.022 at 55, 0.019 at 65, 0.096 at
-    # 70 degrees (8 draws: 0.023, 0.022, 0.040, 0.096; benchmarks/bench_markers.py --photos).
+    # Measured (8 draws per tilt, benchmarks/bench_markers.py --photos): max 0.017 px at 40,
+    # 0.021 at 55, 0.020 at 65, 0.048 at 70 degrees.
     assert max(errors) < 0.1
     # OpenCV's apriltag refinement is +0.5 px off before the correction; after it, unbiased
     # to within its own scatter (about 0.1 px RMS).
