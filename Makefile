@@ -153,8 +153,8 @@ bench-sweep: $(STAMP)
 	$(PY) benchmarks/bench_sweep.py
 
 ## Plans and servo runs under pixel noise: the README's table and docs/noise.png.
-bench-scaling: $(STAMP)  # reconstruct's cost in N (issue 9); --refine only up to 300
-	$(PY) benchmarks/bench_scaling.py --refine-sizes 100 300
+bench-scaling: $(STAMP)  # reconstruct's cost in N, linear and --refine (issue 9)
+	$(PY) benchmarks/bench_scaling.py
 
 bench-noise: $(STAMP)
 	$(PY) benchmarks/bench_noise.py --seeds 12 --servo-seeds 5 --plot docs/noise.png

@@ -10,8 +10,11 @@ and records their peak memory (tracemalloc: numpy's allocations) and the accurac
 Timings on a shared machine are noisy: compare the ratios between successive N (linear
 cost: time x N/N_prev).
 
+The refinement is linear in N too (issue 9: Levenberg–Marquardt and the uncertainty on the
+per-feature block structure, core/schur.py); it also records the evaluations.
+
 Run: .venv/bin/python benchmarks/bench_scaling.py [--sizes 100 300 1000 3000 10000]
-     [--refine-sizes 100 300 1000] [--noise 0.0] [--center origin]
+     [--refine-sizes 100 300 1000 3000 10000] [--noise 0.0] [--center origin]
 """
 
 from __future__ import annotations
@@ -84,8 +87,10 @@ def depth_error(z: np.ndarray, truth: np.ndarray) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000, 3000, 10000])
-    parser.add_argument("--refine-sizes", type=int, nargs="*", default=[100, 300, 1000])
+    parser.add_argument("--sizes", type=int, nargs="*", default=[100, 300, 1000, 3000, 10000])
+    parser.add_argument(
+        "--refine-sizes", type=int, nargs="*", default=[100, 300, 1000, 3000, 10000]
+    )
     parser.add_argument("--noise", type=float, default=0.0)
     parser.add_argument("--center", default="origin", choices=[c.value for c in Center])
     args = parser.parse_args()
@@ -98,11 +103,15 @@ def main() -> None:
             err = depth_error(rec.initial_depths, truth)
             print(f"| {n} | linear | {t:.3g} | {mem:.3g} | {err:.2g} |", flush=True)
         if n in args.refine_sizes:
-            (ref, _), t, mem = measured(
+            (ref, report), t, mem = measured(
                 partial(refined_reconstruction, images, Center(args.center))
             )
             err = depth_error(ref.initial_depths, truth)
-            print(f"| {n} | refined | {t:.3g} | {mem:.3g} | {err:.2g} |", flush=True)
+            print(
+                f"| {n} | refined ({report.evaluations} evaluations) | {t:.3g} | {mem:.3g} "
+                f"| {err:.2g} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

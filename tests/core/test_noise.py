@@ -92,6 +92,7 @@ def test_uncertainty_of_the_plan_ends_is_the_noise_estimate() -> None:
     rec, report = refined_reconstruction(images, Center.centroid)
     u = report.uncertainty
     assert u is not None
+    assert u.plan_covariance is not None  # (whole up to DENSE_COVARIANCE_FEATURES features)
     assert u.plan_covariance.shape == (15 + 5 * 12, 15 + 5 * 12)
     assert np.allclose(
         u.plan_covariance, u.plan_covariance.T, atol=1e-9 * np.abs(u.plan_covariance).max()

@@ -101,9 +101,14 @@ class _LensProblem(_Problem):
         base = super().residuals(x)
         return np.concatenate([*parts, base[len(base) - self.gauge_rows :]])
 
+    @property
+    def extra_index(self) -> np.ndarray:
+        """The lens terms' positions: global unknowns of the arrow structure (core/schur.py)."""
+        return self.i_k
+
     def point_derivatives(
-        self, x: np.ndarray, M: np.ndarray, X: np.ndarray, J: np.ndarray, rows: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+        self, x: np.ndarray, M: np.ndarray, X: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = len(X)
         xn, _, powers, a, da, xd = self._distorted(X, x[self.i_k])
         A2 = M[:2, :2] / self.scale
@@ -118,25 +123,35 @@ class _LensProblem(_Problem):
         PdM[:, 1, 3] = xd[:, 1]
         PdM[:, 1, 4] = 1.0
         PdM /= self.scale
-        for j, col in enumerate(self.i_k):
-            J[rows, col] = (xn * powers[:, j : j + 1]) @ A2.T
-        return PdM, PM
+        Pk = np.zeros((n, 2, self.terms))
+        for j in range(self.terms):
+            Pk[:, :, j] = (xn * powers[:, j : j + 1]) @ A2.T
+        return PdM, PM, Pk
+
+    def inverse_diagonal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The lens terms' entries of ``(JᵀJ)⁻¹`` and their Jacobian columns' norms.
+
+        From the Schur complement (core/schur.py): the lens terms are global unknowns.
+        """
+        J = self.arrow_jacobian(x)
+        F = J.factor(0.0, 0.0)
+        local = np.searchsorted(self.global_index, self.i_k)
+        Sinv = F.inverse_reduced()
+        norms = J.column_norms()[0][local]
+        return np.diagonal(Sinv)[local], norms
 
 
-def distortion_signal(J: np.ndarray, columns: np.ndarray) -> np.ndarray:
-    """Per column in ``columns``: how much of it the other columns of ``J`` cannot reproduce.
+def distortion_signal(problem: _LensProblem, x: np.ndarray) -> np.ndarray:
+    """Per lens term: how much of its Jacobian column the other columns cannot reproduce.
 
     The fraction of its (unit-normalised) direction outside the span of the other columns
-    (1: independent, 0: absorbed).
+    (1: independent, 0: absorbed): ``1 / (|J_c| sqrt((JᵀJ)⁻¹_cc))``, the residual of the
+    regression of the column on the others, from the Schur complement (linear in N).
     """
-    norms = np.linalg.norm(J, axis=0)
-    Jn = J / np.where(norms > 0, norms, 1.0)
-    out = []
-    for c in columns:
-        others = np.delete(Jn, c, axis=1)
-        coef, *_ = np.linalg.lstsq(others, Jn[:, c], rcond=None)
-        out.append(float(np.linalg.norm(Jn[:, c] - others @ coef)))
-    return np.asarray(out)
+    diag, norms = problem.inverse_diagonal(x)
+    with np.errstate(all="ignore"):
+        signal = 1.0 / (norms * np.sqrt(diag))
+    return np.asarray(np.where((diag > 0) & np.isfinite(signal), np.minimum(signal, 1.0), 0.0))
 
 
 def with_rotations(
@@ -356,7 +371,7 @@ def refine_with_distortion(
     if not np.array_equal(np.asarray(ids), rec.ids):
         msg = "refinement: the ids differ from those of the linear reconstruction"
         raise InputError(msg)
-    _check_refinement_memory(len(ids), len(px))
+    _check_refinement_memory(len(ids), len(px), terms)
     start_px = px if start is None else start.images
     rec = with_rotations(rec, start_px)
     maps = {
@@ -392,7 +407,7 @@ def refine_with_distortion(
     initial = problem.lens_residuals(model0, k_start)
     x0 = problem.pack_lens(model0, k_start)
     with np.errstate(all="ignore"):
-        signal0 = distortion_signal(problem.jacobian(x0), problem.i_k)
+        signal0 = distortion_signal(problem, x0)
     if signal0.min() < MIN_DISTORTION_SIGNAL / 10:  # hopeless already at the start
         _refuse(signal0, model0, problem)
     extra = _guessed_models(maps, rec.center, rec.normalisation, set(model0.rotations), terms)
@@ -402,8 +417,8 @@ def refine_with_distortion(
     final = problem.lens_residuals(model, k)
     initial_rms, final_rms = _rms(initial), _rms(final)
     with np.errstate(all="ignore"):
-        J = problem.jacobian(result.x)
-        signal = distortion_signal(J, problem.i_k) if np.all(np.isfinite(J)) else None
+        finite = np.all(np.isfinite(problem.residuals(result.x)))
+        signal = distortion_signal(problem, result.x) if finite else None
     if signal is not None and signal.min() < MIN_DISTORTION_SIGNAL:
         _refuse(signal, model, problem)  # unconstrained terms also keep LM from converging
     if result.status <= 0 or not np.isfinite(final_rms) or signal is None:
@@ -415,8 +430,7 @@ def refine_with_distortion(
     m = len(result.fun)
     dof = max(m - (problem.size - problem.gauge_rows), 1)
     sigma2 = float(sum((r**2).sum() for r in final.values())) / dof
-    cov = np.linalg.pinv(J.T @ J)
-    std = np.sqrt(np.maximum(np.diag(cov)[problem.i_k], 0.0) * sigma2)
+    std = np.sqrt(np.maximum(problem.inverse_diagonal(result.x)[0], 0.0) * sigma2)
     if np.any(std > MAX_TERM_STD):
         names = ("k1", "k2")[:terms]
         msg = (

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from itertools import pairwise
 from typing import TypedDict
 
@@ -178,46 +179,110 @@ def plan_reconstruction(rec: ProjectiveReconstruction, sigmas: np.ndarray) -> np
     return plan_image_trajectory(sigmas=sigmas, ids=rec.ids, center=rec.center, **plan_arrays(rec))
 
 
-def plan_std_px(arrays: PlanArrays, sigmas: np.ndarray, covariance: np.ndarray) -> np.ndarray:
+GLOBAL_PLAN_PARAMETERS = 15
+"""``G01`` (9, row-major), ``g0`` (3), ``g01`` (3): what every waypoint depends on."""
+
+FEATURE_PLAN_PARAMETERS = 5
+"""Per feature: its initial depth, initial ``u, v`` and desired ``u, v``."""
+
+
+@dataclass(frozen=True)
+class PlanCovariance:
+    """The covariance of what ``plan`` reads, by blocks (O(N)).
+
+    Each waypoint depends on the globals and its own feature only, so the blocks between two
+    features are never needed.
+
+    Attributes:
+        global_block: (15, 15) of ``G01`` (9, row-major), ``g0``, ``g01``.
+        cross: (N, 15, 5) between the globals and each feature's ``z, u0, v0, u1, v1``.
+        features: (N, 5, 5) of each feature's ``z, u0, v0, u1, v1``.
+    """
+
+    global_block: np.ndarray
+    cross: np.ndarray
+    features: np.ndarray
+
+    @classmethod
+    def of_dense(cls, covariance: np.ndarray, n: int) -> PlanCovariance:
+        """The blocks of the dense layout.
+
+        ``G01``, ``g0``, ``g01``, depths, initial points, desired points
+        (refinement.PLAN_PARAMETER_LAYOUT).
+        """
+        g = GLOBAL_PLAN_PARAMETERS
+        k = np.arange(n)
+        idx = np.column_stack(
+            [g + k, g + n + 2 * k, g + n + 2 * k + 1, g + 3 * n + 2 * k, g + 3 * n + 2 * k + 1]
+        )
+        return cls(
+            global_block=covariance[:g, :g],
+            cross=covariance[:g][:, idx].transpose(1, 0, 2),
+            features=covariance[idx[:, :, None], idx[:, None, :]],
+        )
+
+
+def plan_std_px(
+    arrays: PlanArrays, sigmas: np.ndarray, covariance: np.ndarray | PlanCovariance
+) -> np.ndarray:
     """(S, N) first-order standard deviation (px, RMS over u and v) of every planned point.
 
     ``covariance`` is that of ``G01`` (9, row-major), ``g0``, ``g01``, the initial depths,
-    the initial points (2N) and the desired points (2N), as the refinement records it;
-    the plan (eq. 14, 28, 29 and the end blend) is differentiated by central differences.
+    the initial points (2N) and the desired points (2N), as the refinement records it
+    (dense, or by blocks: :class:`PlanCovariance`); the plan (eq. 14, 28, 29 and the end
+    blend) is differentiated by central differences. Feature ``i``'s waypoints depend on
+    the 15 globals and its own 5 parameters only, so every feature's parameter is moved
+    at once: 40 plans in all, linear in N.
     """
     n = len(arrays["initial_depths"])
-    theta = np.concatenate(
-        [
-            arrays["G01"].ravel(),
-            arrays["g0"],
-            arrays["g01"],
-            arrays["initial_depths"],
-            arrays["initial_points"].ravel(),
-            arrays["desired_points"].ravel(),
-        ]
-    )
+    blocks = covariance if isinstance(covariance, PlanCovariance) else None
+    if blocks is None:
+        blocks = PlanCovariance.of_dense(np.asarray(covariance), n)
+    glob = np.concatenate([arrays["G01"].ravel(), arrays["g0"], arrays["g01"]])
+    own = np.column_stack(
+        [arrays["initial_depths"], arrays["initial_points"], arrays["desired_points"]]
+    )  # (N, 5)
 
-    def plan(t: np.ndarray) -> np.ndarray:
+    def plan(t: np.ndarray, f: np.ndarray) -> np.ndarray:
         out = plan_image_trajectory(
             t[:9].reshape(3, 3),
             t[9:12],
             t[12:15],
-            t[15 + n : 15 + 3 * n].reshape(n, 2),
-            t[15 : 15 + n],
+            f[:, 1:3],
+            f[:, 0],
             sigmas,
             arrays["normalisation"],
-            t[15 + 3 * n :].reshape(n, 2),
+            f[:, 3:5],
         )
         return np.asarray(out[..., :2])
 
-    edges = [0, 9, 12, 15, 15 + n, 15 + 3 * n, 15 + 5 * n]
-    block = np.concatenate([np.full(b - a, np.abs(theta[a:b]).max()) for a, b in pairwise(edges)])
-    D = np.empty((len(sigmas), n, 2, len(theta)))
-    for j in range(len(theta)):
-        h = 1e-6 * max(abs(float(theta[j])), 1e-3 * float(block[j]), 1e-12)
-        tp, tm = theta.copy(), theta.copy()
+    edges = [0, 9, 12, 15]
+    scale = np.concatenate([np.full(b - a, np.abs(glob[a:b]).max()) for a, b in pairwise(edges)])
+    Dg = np.empty((len(sigmas), n, 2, GLOBAL_PLAN_PARAMETERS))
+    for j in range(GLOBAL_PLAN_PARAMETERS):
+        h = 1e-6 * max(abs(float(glob[j])), 1e-3 * float(scale[j]), 1e-12)
+        tp, tm = glob.copy(), glob.copy()
         tp[j] += h
         tm[j] -= h
-        D[..., j] = (plan(tp) - plan(tm)) / (2 * h)
-    var = np.einsum("sncj,jk,snck->snc", D, covariance, D)
+        Dg[..., j] = (plan(tp, own) - plan(tm, own)) / (2 * h)
+    own_scale = np.concatenate(
+        [
+            np.full((n, 1), np.abs(own[:, :1]).max()),
+            np.full((n, 2), np.abs(own[:, 1:3]).max()),
+            np.full((n, 2), np.abs(own[:, 3:]).max()),
+        ],
+        axis=1,
+    )
+    Df = np.empty((len(sigmas), n, 2, FEATURE_PLAN_PARAMETERS))
+    for j in range(FEATURE_PLAN_PARAMETERS):
+        h = 1e-6 * np.maximum(np.maximum(np.abs(own[:, j]), 1e-3 * own_scale[:, j]), 1e-12)
+        fp, fm = own.copy(), own.copy()
+        fp[:, j] += h
+        fm[:, j] -= h
+        Df[..., j] = (plan(glob, fp) - plan(glob, fm)) / (2 * h[None, :, None])
+    var = (
+        np.einsum("sncj,jk,snck->snc", Dg, blocks.global_block, Dg)
+        + 2.0 * np.einsum("sncj,njk,snck->snc", Dg, blocks.cross, Df)
+        + np.einsum("sncj,njk,snck->snc", Df, blocks.features, Df)
+    )
     return np.asarray(np.sqrt(np.maximum(var, 0.0).mean(axis=2)))

@@ -35,7 +35,7 @@ from dataclasses import dataclass, replace
 from itertools import combinations
 
 import numpy as np
-from scipy.optimize import OptimizeResult, least_squares
+from scipy.optimize import OptimizeResult
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import (
@@ -47,6 +47,10 @@ from vplan_cli.core.geometry import (
     skew,
 )
 from vplan_cli.core.memory import check_memory
+from vplan_cli.core.planning import (
+    GLOBAL_PLAN_PARAMETERS,
+    PlanCovariance,
+)
 from vplan_cli.core.reconstruction import (
     COPLANAR_RESIDUAL_RATIO,
     COPLANAR_TOL,
@@ -64,6 +68,7 @@ from vplan_cli.core.reconstruction import (
     virtual_image_point,
 )
 from vplan_cli.core.roles import ROLES, ROTATION_ROLES
+from vplan_cli.core.schur import ArrowFactor, ArrowJacobian, levenberg_marquardt
 from vplan_cli.errors import (
     ConditioningError,
     DegenerateGeometryError,
@@ -458,7 +463,10 @@ def _metric_conics(Mhat: dict[str, np.ndarray]) -> list[np.ndarray]:
     C = _metric_constraints(Mhat, "initial")
     if len(C) == 0:
         return []
-    C = C / np.linalg.norm(C, axis=1, keepdims=True)
+    norms = np.linalg.norm(C, axis=1, keepdims=True)
+    C = C[norms[:, 0] > 0] / norms[norms[:, 0] > 0]  # an image equal to the reference: no row
+    if len(C) == 0:
+        return []
     Vt = np.linalg.svd(np.vstack([C, np.zeros((max(0, 6 - len(C)), 6))]))[2]
     out = []
     for v in [Vt[-1], -Vt[-1]]:
@@ -666,13 +674,36 @@ class _Problem:
             gauge.append(GAUGE_WEIGHT * float(self.axis0 @ (model.origin - self.origin0)))
         return np.concatenate([*parts, gauge])
 
-    def point_derivatives(
-        self, x: np.ndarray, M: np.ndarray, X: np.ndarray, J: np.ndarray, rows: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """``∂r/∂M`` (N, 2, 5) and ``∂r/∂X`` (N, 2, 3) of one image's residuals at ``X``.
+    # structure (core/schur.py) -----------------------------------------------
+    @property
+    def extra_index(self) -> np.ndarray:
+        """Positions of a subclass's extra camera unknowns (lens terms); none here."""
+        return np.arange(0)
 
-        A subclass with more camera parameters (lens terms, core/lens_refinement.py) fills
-        their columns of ``J`` at ``rows`` here.
+    @property
+    def global_index(self) -> np.ndarray:
+        """Positions of the global unknowns (all but the features' ``Y``), in order."""
+        k = 5 + 3 * self.n
+        return np.concatenate([self.i_M, np.arange(k, self.size)])
+
+    @property
+    def point_index(self) -> np.ndarray:
+        """(N, 3) positions of each feature's ``Y``."""
+        return self.i_Y
+
+    def split_residuals(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The residual vector as per-feature rows (N, 2·images: u, v per image) and gauges."""
+        k, n = len(self.roles), self.n
+        rows = r[: 2 * n * k].reshape(k, n, 2).transpose(1, 0, 2).reshape(n, 2 * k)
+        return rows, r[2 * n * k :]
+
+    def point_derivatives(
+        self, x: np.ndarray, M: np.ndarray, X: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``∂r/∂M`` (N, 2, 5), ``∂r/∂X`` (N, 2, 3) and ``∂r/∂extra`` (N, 2, e) of one image.
+
+        ``extra``: a subclass's further camera unknowns (:attr:`extra_index`; lens terms,
+        core/lens_refinement.py).
         """
         n = len(X)
         w = X @ M.T
@@ -684,37 +715,66 @@ class _Problem:
         dM = np.zeros((n, 3, 5))
         dM[:, 0, :3] = X
         dM[:, 1, 3:] = X[:, 1:]
-        return P @ dM, P @ M
+        return P @ dM, P @ M, np.zeros((n, 2, 0))
 
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
+    def arrow_jacobian(self, x: np.ndarray) -> ArrowJacobian:
+        """The analytic Jacobian, per feature (core/schur.py): rows u, v of each image.
+
+        The global columns in :attr:`global_index` order: ``M``, ``t̄``, ``φ``, ``b``, ``o``,
+        each ``φ_r``, then a subclass's extra unknowns.
+        """
         model = self.unpack(x)
         M, n = model.M, self.n
-        J = np.zeros((2 * n * len(self.roles) + self.gauge_rows, self.size))
-        rows = np.arange(2 * n).reshape(n, 2)
-        for k, role in enumerate(self.roles):
+        zeros = np.zeros((n, 2, 3))
+        blocks, points = [], []
+        for role in self.roles:
             X = model.points(role)
-            r = rows + 2 * n * k
-            PdM, PM = self.point_derivatives(x, M, X, J, r)
-            J[r[:, :, None], self.i_M[None, None, :]] = PdM
+            PdM, PM, Pextra = self.point_derivatives(x, M, X)
             A = np.eye(3)
+            t = R = b = o = zeros
+            rot = {r: zeros for r in self.rot_roles}
             if role == "translated":
-                J[r.ravel()[:, None], self.i_t] = PM.reshape(-1, 3)
+                t = PM
             elif role == "desired":
                 A = model.R
-                dphi = -skew(model.Y @ A.T) @ _left_jacobian(x[self.i_R])
-                J[r.ravel()[:, None], self.i_R] = (PM @ dphi).reshape(-1, 3)
-                J[r.ravel()[:, None], self.i_b] = PM.reshape(-1, 3)
+                R = PM @ (-skew(model.Y @ A.T) @ _left_jacobian(x[self.i_R]))
+                b = PM
             elif role in self.rot_roles:
                 assert model.origin is not None
                 A = model.rotations[role]
                 dphi = -skew((model.Y - model.origin) @ A.T) @ _left_jacobian(x[self.i_rot[role]])
-                J[r.ravel()[:, None], self.i_rot[role]] = (PM @ dphi).reshape(-1, 3)
-                J[r.ravel()[:, None], self.i_o] = (PM @ (np.eye(3) - A)).reshape(-1, 3)
-            J[r[:, :, None], self.i_Y[:, None, :]] = PM @ A
-        J[-self.gauge_rows, self.i_Y] = GAUGE_WEIGHT * 2.0 / n * (model.Y - model.Y.mean(axis=0))
+                rot[role] = PM @ dphi
+                o = PM @ (np.eye(3) - A)
+            parts = [PdM, t, R, b, *([o] if self.rot_roles else []), *rot.values(), Pextra]
+            blocks.append(np.concatenate(parts, axis=2))
+            points.append(PM @ A)
+        Jg = np.stack(blocks, axis=1).reshape(n, 2 * len(self.roles), -1)
+        Jp = np.stack(points, axis=1).reshape(n, 2 * len(self.roles), 3)
+        G = Jg.shape[2]
+        Eg = np.zeros((self.gauge_rows, G))
+        Ep = np.zeros((self.gauge_rows, n, 3))
+        Ep[0] = GAUGE_WEIGHT * 2.0 / n * (model.Y - model.Y.mean(axis=0))
         if self.axis0 is not None:
-            J[-1, self.i_o] = GAUGE_WEIGHT * self.axis0
-        return J
+            Eg[1, 14:17] = GAUGE_WEIGHT * self.axis0  # o follows M, t̄, φ, b
+        return ArrowJacobian(Jg, Jp, Eg, Ep)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """The dense Jacobian (for checks on small problems; the solver uses the structure)."""
+        return dense_jacobian(self, self.arrow_jacobian(x), self.size)
+
+
+def dense_jacobian(problem: _Problem, J: ArrowJacobian, size: int) -> np.ndarray:
+    """The dense matrix of an :class:`ArrowJacobian` in ``problem``'s residual order."""
+    n, k = problem.n, len(problem.roles)
+    E = J.Eg.shape[0]
+    out = np.zeros((2 * n * k + E, size))
+    rows = (np.arange(k)[None, :, None] * 2 * n + 2 * np.arange(n)[:, None, None]) + np.arange(2)
+    rows = rows.reshape(n, 2 * k)
+    out[rows[:, :, None], problem.global_index[None, None, :]] = J.Jg
+    out[rows[:, :, None], problem.point_index[:, None, :]] = J.Jp
+    out[2 * n * k :, problem.global_index] = J.Eg
+    out[2 * n * k :, problem.point_index.ravel()] = J.Ep.reshape(E, -1)
+    return out
 
 
 def gauged(model: RigidModel) -> RigidModel:
@@ -857,18 +917,33 @@ class Uncertainty:
             ``sqrt(Σ r² / (m - d))`` (m residuals, d free parameters).
         desired_std_px: (N,) per feature of the reprojected desired image, the RMS over
             u and v of the standard deviation, px.
-        plan_covariance: covariance of what ``plan`` reads, in the order of
-            :data:`PLAN_PARAMETER_LAYOUT`, pixels (G01, g0, g01 as in the params file).
+        plan_blocks: the covariance of what ``plan`` reads, by blocks (globals, globals x
+            each feature, each feature), pixels (G01, g0, g01 as in the params file).
+        plan_covariance: the same covariance whole, in the order of
+            :data:`PLAN_PARAMETER_LAYOUT`; only up to :data:`DENSE_COVARIANCE_FEATURES`
+            features (it is O(N²)), else None.
     """
 
     noise_px: float
     desired_std_px: np.ndarray
-    plan_covariance: np.ndarray
+    plan_blocks: PlanCovariance
+    plan_covariance: np.ndarray | None
 
+
+DENSE_COVARIANCE_FEATURES = 100
+"""Up to this many features the whole ``plan_covariance`` is also recorded ((5N+15)² entries:
+5 MB of JSON at 100); beyond, only its blocks (``plan_covariance_blocks``), which is all
+``plan`` needs."""
 
 PLAN_PARAMETER_LAYOUT = (
     "G01 (9, row-major), g0 (3), g01 (3), initial_depths (N), initial_points (2N: u, v per "
     "feature), desired_points (2N)"
+)
+
+PLAN_BLOCKS_LAYOUT = (
+    "global: G01 (9, row-major), g0 (3), g01 (3); per feature (ids order): initial_depth, "
+    "initial u, v, desired u, v; cross[i] = cov(global, feature i), features[i] = "
+    "cov(feature i)"
 )
 
 
@@ -886,6 +961,39 @@ def plan_parameters(rec: ProjectiveReconstruction) -> np.ndarray:
     )
 
 
+def _global_plan_jacobian(
+    problem: _Problem,
+    x: np.ndarray,
+    rec: ProjectiveReconstruction,
+    fits: dict[str, LinearFit],
+) -> np.ndarray:
+    """(15, G + 3): ``G01, g0, g01`` against the globals and the mean feature ``Ȳ``.
+
+    Of the features they see only the mean (the centroid, the depth scale ``mean(Y_3)``), so
+    a one-point model at ``Ȳ`` gives them; central differences.
+    """
+    gi = problem.global_index
+    model = problem.unpack(x)
+    u0 = np.concatenate([x[gi], model.Y.mean(axis=0)])
+    G = len(gi)
+
+    def part(u: np.ndarray) -> np.ndarray:
+        xu = x.copy()
+        xu[gi] = u[:G]
+        one = replace(problem.unpack(xu), Y=u[G:][None, :])
+        refined = projective_parameters(one, rec, fits)
+        return np.concatenate([refined.G01.ravel(), refined.g0, refined.g01])
+
+    D = np.empty((GLOBAL_PLAN_PARAMETERS, len(u0)))
+    for j in range(len(u0)):
+        h = 1e-6 * max(1.0, abs(float(u0[j])))
+        up, um = u0.copy(), u0.copy()
+        up[j] += h
+        um[j] -= h
+        D[:, j] = (part(up) - part(um)) / (2 * h)
+    return D
+
+
 def _uncertainty(
     problem: _Problem,
     x: np.ndarray,
@@ -894,43 +1002,183 @@ def _uncertainty(
 ) -> Uncertainty:
     """First-order propagation of the pixel noise through the optimum (see :class:`Uncertainty`).
 
-    At the optimum ``Jᵀ r = 0``; moving the observations by ``δ`` moves the parameters
-    by ``J⁺ δ``. ``plan``'s parameters are functions of the model (central differences)
-    and, for the observed initial and desired points, of the observations themselves.
+    At the optimum ``Jᵀ r = 0``; moving the observations by ``δ`` moves the parameters by
+    ``J⁺ δ`` (the gauge rows are not observations), so their covariance is
+    ``σ² (H⁻¹ - W Wᵀ)``, ``H = JᵀJ``, ``W = H⁻¹ Eᵀ`` (``E`` the gauge rows). ``H⁻¹`` is
+    taken by blocks from the Schur complement (core/schur.py): linear in N. ``plan``'s
+    parameters are functions of the model (the globals, the mean feature, each feature's
+    depth) and, for the observed initial and desired points, of the observations themselves.
+    Without a learning rotation one stretch of ``M`` is seen by no image: a further gauge
+    row on it (the plan does not depend on it) makes ``H`` regular.
     """
-    J = problem.jacobian(x)
-    m = J.shape[0] - problem.gauge_rows
-    r = problem.residuals(x)[:m]
+    J0 = problem.arrow_jacobian(x)
+    rows, _ = problem.split_residuals(problem.residuals(x))
+    m = rows.size
     free = problem.size - problem.gauge_rows - (0 if problem.rot_roles else 1)
-    noise = float(np.sqrt(np.sum(r**2) / max(m - free, 1)))
-    J_pinv = np.linalg.pinv(J, rcond=1e-12)[:, :m]  # d x / d observations (pixels)
-    n = problem.n
-    k_desired = problem.roles.index("desired")
-    J_desired = J[2 * n * k_desired : 2 * n * (k_desired + 1)]
-    cov_desired = noise**2 * (J_desired @ J_pinv) @ (J_desired @ J_pinv).T
-    desired_std = np.sqrt(np.diag(cov_desired).reshape(n, 2).mean(axis=1))
+    noise = float(np.sqrt(np.sum(rows**2) / max(m - free, 1)))
+    # The outputs do not depend on the gauges, so they may be fixed by rows on the globals
+    # alone: the scale by one on t̄ (the scale of the whole model, which the images do not
+    # see, moves t̄ with it) instead of the gauge row over every feature, and without a
+    # learning rotation the stretch of M by one on its direction. Then the square-root
+    # (QR) form of the Schur complement applies, in unit-column coordinates x_s = D x.
+    n, G, P, _ = J0.shape
+    t_cols = 5 + np.arange(3)  # t̄ follows M among the globals
+    t_bar = x[problem.i_t]
+    scale_row = np.zeros((1, G))
+    scale_row[0, t_cols] = GAUGE_WEIGHT * t_bar / max(float(np.linalg.norm(t_bar)), 1e-300)
+    Jd = ArrowJacobian(J0.Jg, J0.Jp, np.vstack([scale_row, J0.Eg[1:]]), np.zeros((0, n, P)))
+    Jd = ArrowJacobian(Jd.Jg, Jd.Jp, Jd.Eg, np.zeros((len(Jd.Eg), n, P)))
+    dg, dp = Jd.column_norms()
+    dg, dp = np.where(dg > 0, dg, 1.0), np.where(dp > 0, dp, 1.0)
+    J = Jd.scaled(dg, dp)
+    F = J.factor_qr()
+    if not problem.rot_roles:
+        assert F.R is not None
+        _, sv, Vt = np.linalg.svd(F.R)
+        v = Vt[-1] / max(float(np.linalg.norm(Vt[-1])), np.finfo(float).tiny)
+        J = J.with_rows(sv[0] * v[None, :], np.zeros((1, n, P)))
+        F = J.factor_qr()
+    Sinv = F.inverse_reduced()
+    Hgg = Sinv[:G, :G]
+    Hgp = -np.einsum("gz,npz->ngp", Sinv[:G], F.U)  # (N, G, P), scaled coordinates
+    Hpp = F.point_blocks(Sinv)  # (N, P, P), scaled coordinates
+    Wg, Wp, _ = F.solve(J.Eg.T, J.Ep.transpose(1, 2, 0))  # H⁻¹ Eᵀ: (G, E), (N, P, E)
+    Sgg = Hgg - Wg @ Wg.T
+    Sgp = Hgp - np.einsum("ge,npe->ngp", Wg, Wp)
+    Spp = Hpp - np.einsum("npe,nqe->npq", Wp, Wp)
 
-    def model_part(xv: np.ndarray) -> np.ndarray:
-        refined = projective_parameters(problem.unpack(xv), rec, fits)
-        parts = [refined.G01.ravel(), refined.g0, refined.g01, refined.initial_depths]
-        return np.concatenate(parts)
+    def rows_of(role: str) -> tuple[np.ndarray, np.ndarray]:
+        k = problem.roles.index(role)
+        return J.Jg[:, 2 * k : 2 * k + 2], J.Jp[:, 2 * k : 2 * k + 2]
 
-    base = model_part(x)
-    D_model = np.empty((len(base), problem.size))
-    for j in range(problem.size):
-        h = 1e-6 * max(1.0, abs(float(x[j])))
-        xp, xm = x.copy(), x.copy()
-        xp[j] += h
-        xm[j] -= h
-        D_model[:, j] = (model_part(xp) - model_part(xm)) / (2 * h)
-    D = np.zeros((len(base) + 4 * n, m))
-    D[: len(base)] = D_model @ J_pinv
-    k_initial = problem.roles.index("initial")
-    D[len(base) + np.arange(2 * n), 2 * n * k_initial + np.arange(2 * n)] = 1.0
-    D[len(base) + 2 * n + np.arange(2 * n), 2 * n * k_desired + np.arange(2 * n)] = 1.0
-    return Uncertainty(
-        noise_px=noise, desired_std_px=desired_std, plan_covariance=noise**2 * D @ D.T
+    J1g, J1p = rows_of("desired")
+    cross = np.einsum("nrg,ngp,nsp->nrs", J1g, Sgp, J1p)
+    cov_desired = (
+        np.einsum("nrg,gh,nsh->nrs", J1g, Sgg, J1g)
+        + cross
+        + cross.transpose(0, 2, 1)
+        + np.einsum("nrp,npq,nsq->nrs", J1p, Spp, J1p)
     )
+    desired_std = noise * np.sqrt(
+        np.maximum(np.diagonal(cov_desired, axis1=1, axis2=2), 0.0).mean(axis=1)
+    )
+
+    # u = (globals, Ȳ): Z = H⁻¹ Luᵀ, its covariance Q and its covariance with each Y_i
+    # (Lu D⁻¹ in scaled coordinates)
+    Ug = np.zeros((G, G + 3))
+    Ug[:, :G] = np.diag(1.0 / dg)
+    Up = np.zeros((n, P, G + 3))
+    Up[:, np.arange(3), G + np.arange(3)] = 1.0 / (n * dp)
+    Zg, Zp, _ = F.solve(Ug, Up)
+
+    def lu(g: np.ndarray, p: np.ndarray) -> np.ndarray:
+        return np.concatenate([g / dg[:, None], (p / dp[:, :, None]).mean(axis=0)])
+
+    LuW = lu(Wg, Wp)  # (G + 3, E)
+    Q = lu(Zg, Zp) - LuW @ LuW.T
+    Q = 0.5 * (Q + Q.T)
+    Cyu = (Zp - np.einsum("npe,ue->npu", Wp, LuW)) / dp[:, :, None]  # cov(Y_i, u)
+    Y = problem.unpack(x).Y
+    s = float(Y[:, 2].mean())
+    y3 = Y[:, 2]
+    iy = G + 2  # Ȳ_3 = s in u
+    # z_i = Y_i3 / s: α = e3 / s on Y_i, β_i = -Y_i3 / s² on Ȳ_3
+    cov_uz = Cyu[:, 2, :] / s - (y3 / s**2)[:, None] * Q[iy][None, :]  # (N, G + 3)
+    var_y3 = Spp[:, 2, 2] / dp[:, 2] ** 2
+    var_z = var_y3 / s**2 - 2.0 * Cyu[:, 2, iy] * y3 / s**3 + (y3 / s**2) ** 2 * Q[iy, iy]
+
+    def obs(role: str) -> tuple[np.ndarray, np.ndarray]:
+        """cov(u, p_i) (N, G + 3, 2) and cov(z_i, p_i) (N, 2) of one observed image."""
+        Jg, Jp = rows_of(role)
+        u_part = np.einsum("gu,nrg->nur", Zg, Jg) + np.einsum("npu,nrp->nur", Zp, Jp)
+        y_part = np.einsum("ngp,nrg->npr", Hgp, Jg) + np.einsum("npq,nrq->npr", Hpp, Jp)
+        y_part = y_part / dp[:, :, None]
+        z_part = y_part[:, 2, :] / s - (y3 / s**2)[:, None] * u_part[:, iy, :]
+        return u_part, z_part
+
+    u0, z0 = obs("initial")
+    u1, z1 = obs("desired")
+    D = _global_plan_jacobian(problem, x, rec, fits)
+    cross_blocks = np.concatenate(
+        [
+            (cov_uz @ D.T)[:, :, None],
+            np.einsum("ju,nur->njr", D, u0),
+            np.einsum("ju,nur->njr", D, u1),
+        ],
+        axis=2,
+    )
+    feature_blocks = np.zeros((n, 5, 5))
+    feature_blocks[:, 0, 0] = var_z
+    feature_blocks[:, 0, 1:3] = feature_blocks[:, 1:3, 0] = z0
+    feature_blocks[:, 0, 3:5] = feature_blocks[:, 3:5, 0] = z1
+    feature_blocks[:, np.arange(1, 5), np.arange(1, 5)] = 1.0
+    blocks = PlanCovariance(
+        global_block=noise**2 * (D @ Q @ D.T),
+        cross=noise**2 * cross_blocks,
+        features=noise**2 * feature_blocks,
+    )
+    dense = None
+    if n <= DENSE_COVARIANCE_FEATURES:
+        dense = _dense_plan_covariance(problem, x, (J, dg, dp), F, (Wg, Wp), D, noise)
+    return Uncertainty(
+        noise_px=noise, desired_std_px=desired_std, plan_blocks=blocks, plan_covariance=dense
+    )
+
+
+def _dense_plan_covariance(
+    problem: _Problem,
+    x: np.ndarray,
+    scaled: tuple[ArrowJacobian, np.ndarray, np.ndarray],
+    F: ArrowFactor,
+    W: tuple[np.ndarray, np.ndarray],
+    D: np.ndarray,
+    noise: float,
+) -> np.ndarray:
+    """The whole covariance in :data:`PLAN_PARAMETER_LAYOUT` (O(N²); small N only).
+
+    ``H⁻¹`` column by column from the same factorisation as the blocks.
+    """
+    J, dg, dp = scaled
+    gi, pi = problem.global_index, problem.point_index
+    n, G, P, _ = J.shape
+    size = problem.size
+    d = np.empty(size)
+    d[gi], d[pi] = dg, dp
+    eye = np.eye(size)
+    hg, hp, _ = F.solve(eye[gi], eye[pi])
+    Hinv = np.empty((size, size))
+    Hinv[gi], Hinv[pi.ravel()] = hg, hp.reshape(n * P, size)
+    Hinv = Hinv / d[:, None] / d[None, :]  # back from the scaled coordinates
+    Wd = np.empty((size, W[0].shape[1]))
+    Wd[gi], Wd[pi.ravel()] = W[0], W[1].reshape(n * P, -1)
+    Wd = Wd / d[:, None]
+    cov_x = Hinv - Wd @ Wd.T
+    Lu = np.zeros((G + 3, size))
+    Lu[np.arange(G), gi] = 1.0
+    for c in range(3):
+        Lu[G + c, pi[:, c]] = 1.0 / n
+    y3 = x[pi[:, 2]]
+    s = float(y3.mean())
+    L = np.zeros((GLOBAL_PLAN_PARAMETERS + n, size))
+    L[:GLOBAL_PLAN_PARAMETERS] = D @ Lu
+    L[GLOBAL_PLAN_PARAMETERS:] = -(y3 / s**2)[:, None] * Lu[G + 2][None, :]
+    L[GLOBAL_PLAN_PARAMETERS + np.arange(n), pi[:, 2]] += 1.0 / s
+    Jd = dense_jacobian(problem, J, size) * d[None, :]  # the unscaled Jacobian
+
+    def image(role: str) -> np.ndarray:
+        k = problem.roles.index(role)
+        return Jd[2 * n * k : 2 * n * (k + 1)]
+
+    m0 = L @ Hinv @ image("initial").T
+    m1 = L @ Hinv @ image("desired").T
+    k = GLOBAL_PLAN_PARAMETERS + n
+    C = np.zeros((k + 4 * n, k + 4 * n))
+    C[:k, :k] = L @ cov_x @ L.T
+    C[:k, k : k + 2 * n] = m0
+    C[:k, k + 2 * n :] = m1
+    C[k:, :k] = C[:k, k:].T
+    C[k:, k:] = np.eye(4 * n)
+    return noise**2 * 0.5 * (C + C.T)
 
 
 @dataclass(frozen=True)
@@ -959,17 +1207,13 @@ class RefinementReport:
 
 
 def _least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> OptimizeResult:
+    """Levenberg–Marquardt (MINPACK's trust region, ``x_scale="jac"``) on the arrow structure.
+
+    Linear in the number of features (core/schur.py).
+    """
     with np.errstate(all="ignore"):
-        return least_squares(
-            problem.residuals,
-            x0,
-            jac=problem.jacobian,
-            method="lm",
-            x_scale="jac",
-            ftol=TOLERANCE,
-            xtol=TOLERANCE,
-            gtol=TOLERANCE,
-            max_nfev=evaluations,
+        return levenberg_marquardt(
+            problem, x0, evaluations, ftol=TOLERANCE, xtol=TOLERANCE, gtol=TOLERANCE
         )
 
 
@@ -998,23 +1242,36 @@ def _starts(
     return [(kind, gauged(model)) for kind, model in starts]
 
 
-DENSE_COPIES = 4
-"""Dense Jacobian-sized arrays the refinement holds at once (MINPACK's copy, ``pinv``'s SVD)."""
+WORKING_COPIES = 6
+"""Per-feature Jacobian-sized arrays the refinement holds at once (the Jacobian while it is
+built, the Schur factor, the uncertainty's blocks and einsum temporaries)."""
 
 
-def _check_refinement_memory(n: int, images: int) -> None:
-    """Refuse a refinement whose dense Jacobian (``2N·images × 3N``) the machine cannot hold.
+def refinement_bytes(n: int, images: int, extra: int = 0) -> float:
+    """Memory the refinement of ``n`` features in ``images`` images needs (linear in n).
 
-    The refinement is O(N²) in memory and O(N³) in time (dense Levenberg–Marquardt and the
-    pseudo-inverse of :func:`_uncertainty`); the linear method is O(N).
+    Per feature: its rows of the Jacobian against the globals and its own point, the Schur
+    factor's coupling, and the uncertainty's blocks; plus, up to
+    :data:`DENSE_COVARIANCE_FEATURES` features, the whole plan covariance.
     """
-    rows, cols = 2 * n * images + 2, 3 * n + 20
+    globals_ = 5 + 9 + 6 + extra + 3  # M, t̄, φ, b, o, rotations, lens terms, the gauges
+    per_feature = 2 * images * (globals_ + 3) + 12 * (globals_ + 3) + 200
+    dense = 0.0
+    if n <= DENSE_COVARIANCE_FEATURES:
+        size = 3 * n + globals_
+        dense = 6.0 * size**2 + 2.0 * (15 + 5 * n) ** 2
+    return 8.0 * (WORKING_COPIES * n * per_feature + dense)
+
+
+def _check_refinement_memory(n: int, images: int, extra: int = 0) -> None:
+    """Refuse a refinement that the free memory cannot hold (:func:`refinement_bytes`).
+
+    The refinement is linear in the number of features, in time and memory (core/schur.py).
+    """
     check_memory(
-        DENSE_COPIES * 8.0 * rows * cols,
+        refinement_bytes(n, images, extra),
         f"the refinement of {n} features",
-        "its cost grows with the cube of the number of features (a few hundred take "
-        "minutes): refine a subset of the features, or use the linear method alone, "
-        "which is linear in the number of features",
+        "refine a subset of the features, or use the linear method alone",
     )
 
 

@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Literal
 import numpy as np
 from pydantic import Field, FiniteFloat, model_validator
 
+from vplan_cli.core.planning import PlanCovariance
 from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
 from vplan_cli.io.common import MAX_FEATURES, Id, Matrix3, Model, PixelPoint, Vec3
 from vplan_cli.io.features import ImageSize
@@ -75,6 +76,42 @@ class RotationReport(Model):
     axis_singular_values: Vec3 = Field(description="of I - G0r; the last is ~0 (the axis)")
 
 
+class PlanCovarianceBlocks(Model):
+    """The covariance of what ``plan`` reads, by blocks (linear in the number of features)."""
+
+    layout: str = Field(description="the order of the blocks' rows and columns")
+    global_block: list[list[FiniteFloat]] = Field(
+        min_length=15, max_length=15, description="15 x 15: G01 (9, row-major), g0, g01"
+    )
+    cross: list[list[list[FiniteFloat]]] = Field(
+        description="per feature (ids order), 15 x 5: cov(globals, [initial depth, initial "
+        "u, v, desired u, v])"
+    )
+    features: list[list[list[FiniteFloat]]] = Field(
+        description="per feature (ids order), 5 x 5: cov([initial depth, initial u, v, "
+        "desired u, v])"
+    )
+
+    @classmethod
+    def of(cls, blocks: PlanCovariance, layout: str) -> PlanCovarianceBlocks:
+        """From the core's blocks."""
+        return cls(
+            layout=layout,
+            global_block=blocks.global_block.tolist(),
+            cross=blocks.cross.tolist(),
+            features=blocks.features.tolist(),
+        )
+
+    def arrays(self, n: int) -> PlanCovariance | None:
+        """As the core's blocks, when they have the shapes for ``n`` features."""
+        g = np.asarray(self.global_block, dtype=float)
+        c = np.asarray(self.cross, dtype=float)
+        f = np.asarray(self.features, dtype=float)
+        if g.shape != (15, 15) or c.shape != (n, 15, 5) or f.shape != (n, 5, 5):
+            return None
+        return PlanCovariance(global_block=g, cross=c, features=f)
+
+
 class RefinementReport(Model):
     """The maximum-likelihood refinement over the rigid model (``vplan reconstruct --refine``)."""
 
@@ -118,6 +155,13 @@ class RefinementReport(Model):
     plan_parameter_layout: str | None = Field(
         None, description="the order of plan_covariance's rows and columns"
     )
+    plan_covariance_blocks: PlanCovarianceBlocks | None = Field(
+        None,
+        description="the same covariance by blocks, all that plan needs (each waypoint "
+        "depends on G01, g0, g01 and its own feature only); always written with the "
+        "uncertainty, while plan_covariance, (5N+15)^2 entries, is written only up to "
+        "100 features",
+    )
     distortion: list[FiniteFloat] | None = Field(
         None,
         description="estimated radial terms [k1] or [k1, k2] (--distortion), about the "
@@ -130,9 +174,10 @@ class RefinementReport(Model):
     @classmethod
     def of(cls, report: refinement.RefinementReport) -> RefinementReport:
         """From the core's report."""
-        from vplan_cli.core.refinement import PLAN_PARAMETER_LAYOUT
+        from vplan_cli.core.refinement import PLAN_BLOCKS_LAYOUT, PLAN_PARAMETER_LAYOUT
 
         u = report.uncertainty
+        dense = None if u is None else u.plan_covariance
         return cls(
             roles=list(report.roles),
             initial_rms_px=report.initial_rms_px,
@@ -147,13 +192,24 @@ class RefinementReport(Model):
             linear_refusal=report.linear_refusal,
             noise_estimate_px=None if u is None else u.noise_px,
             desired_std_px=None if u is None else u.desired_std_px.tolist(),
-            plan_covariance=None if u is None else u.plan_covariance.tolist(),
-            plan_parameter_layout=None if u is None else PLAN_PARAMETER_LAYOUT,
+            plan_covariance=None if dense is None else dense.tolist(),
+            plan_parameter_layout=None if dense is None else PLAN_PARAMETER_LAYOUT,
+            plan_covariance_blocks=None
+            if u is None
+            else PlanCovarianceBlocks.of(u.plan_blocks, PLAN_BLOCKS_LAYOUT),
             distortion=None if report.distortion is None else report.distortion.tolist(),
             distortion_std=None
             if report.distortion_std is None
             else report.distortion_std.tolist(),
         )
+
+    def plan_covariance_for(self, n: int) -> PlanCovariance | np.ndarray | None:
+        """What ``plan`` propagates: the blocks, else (older files) the whole matrix."""
+        if self.plan_covariance_blocks is not None:
+            blocks = self.plan_covariance_blocks.arrays(n)
+            if blocks is not None:
+                return blocks
+        return self.plan_covariance_array(n)
 
     def plan_covariance_array(self, n: int) -> np.ndarray | None:
         """``plan_covariance`` as an array, when present and of the size for ``n`` features."""
@@ -216,6 +272,13 @@ class Params(Model):
             and len(self.refinement.desired_std_px) != len(self.ids)
         ):
             msg = "refinement.desired_std_px must have one entry per id"
+            raise ValueError(msg)
+        blocks = None if self.refinement is None else self.refinement.plan_covariance_blocks
+        if blocks is not None and not (len(blocks.cross) == len(blocks.features) == len(self.ids)):
+            msg = (
+                "refinement.plan_covariance_blocks must have one cross and one features block "
+                "per id"
+            )
             raise ValueError(msg)
         n = len(self.ids)
         if len(set(self.ids)) != n:

@@ -44,7 +44,7 @@ def plan(params: Params, points: int) -> Trajectory:
     planned = plan_image_trajectory(sigmas=sigmas, ids=ids, center=params.center, **arrays)
     std = None
     covariance = (
-        None if params.refinement is None else params.refinement.plan_covariance_array(len(ids))
+        None if params.refinement is None else params.refinement.plan_covariance_for(len(ids))
     )
     if covariance is not None:
         from vplan_cli.core.planning import plan_std_px
