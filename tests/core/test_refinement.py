@@ -12,7 +12,7 @@ from scipy.stats import chi2
 
 from tests.scenes import TrueScene, paper_scene, realistic_scene, true_centre, true_scenes
 from vplan_cli.core.geometry import rotation_matrix
-from vplan_cli.core.planning import plan_reconstruction, sigmas_for
+from vplan_cli.core.planning import MIN_DEPTH, plan_reconstruction, sigmas_for
 from vplan_cli.core.reconstruction import (
     Center,
     ProjectiveReconstruction,
@@ -30,7 +30,7 @@ from vplan_cli.core.refinement import (
     upper_triangular_factor,
     usable_images,
 )
-from vplan_cli.errors import InputError, Remedy, StageError
+from vplan_cli.errors import DegenerateGeometryError, InputError, Remedy, StageError
 
 CENTERS: tuple[Center, ...] = (Center.centroid, Center.paper, Center.origin)
 
@@ -45,6 +45,19 @@ def true_plan(scene: TrueScene, center: Center, sigmas: np.ndarray) -> np.ndarra
         X = (scene.model - c) @ expm(s * log_R).T + c + s * (R @ c + t - c)
         w = (X @ scene.cT0[:3, :3].T + scene.cT0[:3, 3]) @ scene.K.T
         out.append(w[:, :2] / w[:, 2:])
+    return np.asarray(out)
+
+
+def true_depths(scene: TrueScene, center: Center, sigmas: np.ndarray) -> np.ndarray:
+    """(S, N) depths of :func:`true_plan`'s motion, in the plan's unit (mean initial depth 1)."""
+    R, t = scene.motion[:3, :3], scene.motion[:3, 3]
+    c = true_centre(scene, center)
+    log_R = np.real(logm(R))
+    scale = scene.camera_points(scene.cT0)[:, 2].mean()
+    out = []
+    for s in sigmas:
+        X = (scene.model - c) @ expm(s * log_R).T + c + s * (R @ c + t - c)
+        out.append((X @ scene.cT0[:3, :3].T + scene.cT0[:3, 3])[:, 2] / scale)
     return np.asarray(out)
 
 
@@ -110,13 +123,28 @@ SCENES = settings(
 def test_noise_free_random_scenes_plan_is_the_true_rigid_motion(
     scene: TrueScene, center: Center
 ) -> None:
+    """Or refused exactly when the true motion about the centre reaches the camera.
+
+    (The planner refuses a waypoint at scaled depth <= MIN_DEPTH; some drawn scenes turn
+    their features behind the camera about the paper centre, which is then right.)
+    """
     sigmas = sigmas_for(10)
-    _, report, uv = planned(scene.image_dicts(), center, sigmas, refine=True)
-    assert report is not None
-    span = np.ptp(scene.images["initial"], axis=0).max()
-    np.testing.assert_allclose(uv, true_plan(scene, center, sigmas), atol=1e-6 * max(span, 1.0))
+    images = scene.image_dicts()
+    linear = reconstruct(images, center)
+    rec, report = refine_reconstruction(linear.ids, usable_images(images, linear.ids), linear)
     assert report.intrinsics is not None
     np.testing.assert_allclose(report.intrinsics, scene.K, rtol=1e-6, atol=1e-6 * scene.K[0, 0])
+    refusal = None
+    try:
+        uv = plan_reconstruction(rec, sigmas)[..., :2]
+    except DegenerateGeometryError as err:
+        refusal = str(err)
+    if refusal is not None:
+        assert "passes behind the camera" in refusal
+        assert true_depths(scene, center, sigmas).min() <= MIN_DEPTH + 1e-9
+        return
+    span = np.ptp(scene.images["initial"], axis=0).max()
+    np.testing.assert_allclose(uv, true_plan(scene, center, sigmas), atol=1e-6 * max(span, 1.0))
 
 
 @SCENES
