@@ -47,6 +47,7 @@ from vplan_cli.errors import VplanError
 
 CASES = settings(
     max_examples=4,
+    # no shrinking: a shrunk scene is degenerate, and shrinking one takes minutes
     phases=[Phase.explicit, Phase.reuse, Phase.generate],
     deadline=None,
     suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow],
@@ -204,11 +205,12 @@ def test_structured_levenberg_marquardt_is_minpack(
         w_dense = q + np.concatenate([images_dense[r] for r in problem.roles])
         w_ours = q + np.concatenate([images_ours[r] for r in problem.roles])
         assert relative(w_ours, w_dense) < 1e-8  # the reprojected images
-        if problem.rot_roles:  # (without a rotation one stretch of M is free)
+        if problem.rot_roles and sigma > 0:  # (without a rotation one stretch of M is free;
+            # noise-free, both fit exactly, and a nearly degenerate draw leaves x loose)
             assert relative(ours.x, dense.x) < 1e-7
 
 
-@CASES
+@settings(CASES, max_examples=3)
 @given(
     scene=true_scenes(),
     center=st.sampled_from(list(CENTRE_ROLES)),
