@@ -80,10 +80,10 @@ from vplan_cli.errors import (
 LEARNING_ROLES = ROLES
 
 MAX_EVALUATIONS = 5000
-"""Residual evaluations allowed to ``least_squares`` before the refinement counts as failed."""
+"""Residual evaluations allowed to Levenberg–Marquardt before the refinement counts as failed."""
 
 TOLERANCE = 1e-10
-"""``ftol``, ``xtol`` and ``gtol`` of ``least_squares``."""
+"""``ftol``, ``xtol`` and ``gtol`` of Levenberg–Marquardt (MINPACK's meaning, core/schur.py)."""
 
 GAUGE_WEIGHT = 1e3
 """Weight of the gauge rows (they are zero at the optimum; the weight only conditions)."""
