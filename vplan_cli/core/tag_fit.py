@@ -1,0 +1,212 @@
+"""Photometric fit of a tag's known code pattern: the fallback of the edge refinement.
+
+Where :func:`vplan_cli.core.detection.refine_by_edges` finds no usable edge (small, heavily
+blurred tags whose cells are 2-3 px across and whose blur spans most of a cell), the tag's
+corners are fitted directly to the pixels: the tag's 8x8 code (its id is known from the
+decoding) is rendered through the homography of the four corners, blurred by a Gaussian of
+sigma ``s`` px, between a black and a white level with a linear shading, and the corners,
+``s`` and the levels are fitted by least squares to the image inside the black square plus
+half a cell of the quiet zone (the black border's outer edge lies there).
+
+The blurred pattern is smooth in the parameters: each cell edge is an ``erf`` of its
+signed distance, ``Phi((x - x_k) / (s |grad x|))`` with ``x`` the pixel's tag coordinate
+(through the inverse homography) and ``|grad x|`` its image gradient, so the step across
+an edge is the exact blurred step of the locally affine map; a cell is the product of its
+two 1-D steps (exact for an axis-aligned blur, close at the corners otherwise).
+
+Pixel convention: integer ``(u, v)`` is the centre of pixel ``(row v, column u)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vplan_cli.errors import DegenerateGeometryError
+
+FIT_MARGIN_CELLS = 0.5
+"""Quiet-zone band fitted outside the black square, in cells (the quiet zone is one cell;
+beyond it the surround is unknown)."""
+
+FIT_MAX_SHIFT_CELLS = 1.0
+"""A fitted corner further than this from its start (cells, at least 1 px) is refused."""
+
+FIT_MAX_RESIDUAL_NOISE = 3.0
+"""The fit's RMS residual may be at most this many times the image noise (estimated on
+the tag's bounding box), or :data:`FIT_MAX_RESIDUAL_CONTRAST` of the contrast."""
+
+FIT_MAX_RESIDUAL_CONTRAST = 0.08
+"""See :data:`FIT_MAX_RESIDUAL_NOISE`."""
+
+
+@dataclass(frozen=True)
+class PatternFit:
+    """Result of :func:`fit_tag_pattern`.
+
+    Attributes:
+        corners: (4, 2) fitted corners, or the start corners when the fit was refused.
+        failure: why it was refused, or None.
+        sigma_px: the fitted blur sigma (px).
+        rms: RMS residual (grey levels).
+        noise: the image noise estimated near the tag (grey levels).
+    """
+
+    corners: np.ndarray
+    failure: str | None
+    sigma_px: float = float("nan")
+    rms: float = float("nan")
+    noise: float = float("nan")
+
+
+def _homography(corners: np.ndarray) -> np.ndarray:
+    from vplan_cli.core.detection import square_homography
+
+    return square_homography(corners)
+
+
+def image_noise(window: np.ndarray) -> float:
+    """Gaussian noise sigma of an image window (Immerkaer's Laplacian-difference estimate)."""
+    from scipy.ndimage import convolve
+
+    if min(window.shape) < 3:
+        return 0.0
+    kernel = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
+    response = convolve(np.asarray(window, float), kernel, mode="nearest")[1:-1, 1:-1]
+    return float(np.sqrt(np.pi / 2.0) / 6.0 * np.mean(np.abs(response)))
+
+
+def render_pattern(
+    params: np.ndarray, darkness: np.ndarray, uv: np.ndarray
+) -> np.ndarray:
+    """Blurred model grey levels at pixels ``uv`` (N, 2).
+
+    ``params``: 8 corner coordinates, sigma (px), white level, contrast, shading in x and
+    y (grey per tag side), the drop from white to the surround beyond the quiet zone; ``darkness`` (8, 8): 1 where a cell is black (row y, column x).
+    """
+    from scipy.special import ndtr
+
+    corners = params[:8].reshape(4, 2)
+    sigma, white, contrast, gx, gy, drop = params[8:14]
+    G = np.linalg.inv(_homography(corners))
+    h = uv @ G[:, :2].T + G[:, 2]
+    w = h[:, 2]
+    x, y = h[:, 0] / w, h[:, 1] / w
+    # image gradients of the tag coordinates x and y (per px)
+    gxn = np.hypot(G[0, 0] - x * G[2, 0], G[0, 1] - x * G[2, 1]) / np.abs(w)
+    gyn = np.hypot(G[1, 0] - y * G[2, 0], G[1, 1] - y * G[2, 1]) / np.abs(w)
+    n = darkness.shape[0]
+    k = np.arange(n + 1) / n
+    ex = ndtr((x[:, None] - k[None, :]) / (sigma * gxn[:, None]))
+    ey = ndtr((y[:, None] - k[None, :]) / (sigma * gyn[:, None]))
+    bx = ex[:, :-1] - ex[:, 1:]  # (N, n): inside column i
+    by = ey[:, :-1] - ey[:, 1:]
+    dark = np.einsum("ni,ji,nj->n", bx, darkness, by)
+    # the surround beyond the one-cell quiet zone: its own level (white minus ``drop``)
+    q = 1.0 / n
+    sx, sy = sigma * gxn, sigma * gyn
+    zone = (ndtr((x + q) / sx) - ndtr((x - 1 - q) / sx)) * (ndtr((y + q) / sy) - ndtr((y - 1 - q) / sy))
+    shading = white + gx * (x - 0.5) + gy * (y - 0.5)
+    return np.asarray(shading - contrast * dark - drop * (1.0 - zone))
+
+
+def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> PatternFit:
+    """Corners of tag ``tag_id`` fitted photometrically, started from ``corners`` (4, 2).
+
+    Returns the fitted corners, or the start corners with the reason the fit was refused
+    (not converged, residual above the image noise, corners moved more than
+    :data:`FIT_MAX_SHIFT_CELLS`, the code misread, degenerate geometry).
+    """
+    from scipy.optimize import least_squares
+
+    from vplan_cli.core.detection import MAX_MISREAD_CELLS, _map
+    from vplan_cli.core.rendering import tag_pattern
+
+    img = np.asarray(image, dtype=float)
+    start = np.asarray(corners, dtype=float)
+    try:
+        H = _homography(start)
+    except DegenerateGeometryError:
+        return PatternFit(start, "photometric fit: degenerate corners")
+    code = tag_pattern(tag_id, border_cells=0)
+    n = code.shape[0]
+    darkness = (code < 128).astype(float)
+    m = FIT_MARGIN_CELLS / n
+    outline = _map(H, np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]]))
+    u0, v0 = np.floor(outline.min(axis=0)).astype(int) - 1
+    u1, v1 = np.ceil(outline.max(axis=0)).astype(int) + 2
+    rows, cols = img.shape
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, cols), min(v1, rows)
+    if u1 - u0 < 4 or v1 - v0 < 4:
+        return PatternFit(start, "photometric fit: the tag is outside the image")
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    G = np.linalg.inv(H)
+    h = uv @ G[:, :2].T + G[:, 2]
+    xy = h[:, :2] / h[:, 2:3]
+    w_centre = G[2] @ np.append(start.mean(axis=0), 1.0)
+    inside = np.all((xy >= -m) & (xy <= 1 + m), axis=1) & (h[:, 2] * w_centre > 0)
+    uv = uv[inside]
+    values = img[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    if len(values) < 40:
+        return PatternFit(start, "photometric fit: too few pixels")
+    side = float(np.mean(np.linalg.norm(start - np.roll(start, -1, 0), axis=1)))
+    cell = side / n
+    lo, hi = np.percentile(values, [5, 95])
+    p0 = np.concatenate([start.ravel(), [0.3 * cell + 0.3, hi, max(hi - lo, 1.0), 0.0, 0.0, 0.0]])
+    lower = np.concatenate([start.ravel() - 2 * cell - 2, [0.05, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]])
+    upper = np.concatenate([start.ravel() + 2 * cell + 2, [3.0 * cell + 1, np.inf, np.inf, np.inf, np.inf, np.inf]])
+    scale = np.concatenate([np.full(8, 0.1), [0.1, 1.0, 1.0, 1.0, 1.0, 1.0]])
+
+    def residuals(p: np.ndarray) -> np.ndarray:
+        return render_pattern(p, darkness, uv) - values
+
+    try:
+        result = least_squares(
+            residuals, p0, bounds=(lower, upper), x_scale=scale, method="trf", max_nfev=200
+        )
+    except (np.linalg.LinAlgError, DegenerateGeometryError, ValueError):
+        return PatternFit(start, "photometric fit: degenerate corners during the fit")
+    fitted = result.x[:8].reshape(4, 2)
+    sigma = float(result.x[8])
+    rms = float(np.sqrt(np.mean(result.fun**2)))
+    noise = image_noise(img[v0:v1, u0:u1])
+    contrast = float(result.x[10])
+
+    def refuse(why: str) -> PatternFit:
+        return PatternFit(start, f"photometric fit: {why}", sigma, rms, noise)
+
+    if result.status <= 0:
+        return refuse("did not converge")
+    if contrast < 5.0 * max(noise, 1.0):
+        return refuse(f"contrast {contrast:.1f} grey is within the noise")
+    if rms > max(FIT_MAX_RESIDUAL_NOISE * noise, FIT_MAX_RESIDUAL_CONTRAST * contrast):
+        return refuse(f"residual {rms:.1f} grey against noise {noise:.1f} grey")
+    shift = float(np.linalg.norm(fitted - start, axis=1).max())
+    if shift > max(FIT_MAX_SHIFT_CELLS * cell, 1.0):
+        return refuse(f"a corner moved {shift:.1f} px")
+    wrong = model_misread_cells(img, result.x, darkness)
+    if wrong > MAX_MISREAD_CELLS:
+        return refuse(f"the fitted corners misread {wrong} of 64 cells")
+    return PatternFit(fitted, None, sigma, rms, noise)
+
+
+MODEL_MISREAD_CONTRAST = 0.25
+"""A cell whose image value at its centre differs from the fitted model's by more than this
+fraction of the contrast is misread (the blur-aware form of the detection's misread check:
+under a blur of half a cell or more the plain threshold misreads about 15 of 64 cells of
+exact corners)."""
+
+
+def model_misread_cells(image: np.ndarray, params: np.ndarray, darkness: np.ndarray) -> int:
+    """Cells of the 8x8 code whose centre's grey level disagrees with the fitted model."""
+    from scipy.ndimage import map_coordinates
+
+    from vplan_cli.core.detection import _map
+
+    n = darkness.shape[0]
+    g = (np.arange(n) + 0.5) / n
+    at = _map(_homography(params[:8].reshape(4, 2)), np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2))
+    seen = map_coordinates(np.asarray(image, float), [at[:, 1], at[:, 0]], order=1, mode="nearest")
+    model = render_pattern(params, darkness, at)
+    return int(np.sum(np.abs(seen - model) > MODEL_MISREAD_CONTRAST * params[10]))
