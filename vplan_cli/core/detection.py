@@ -148,6 +148,7 @@ class DetectorSettings:
     min_distance_to_border: int = 0
     upscaled_pass: float = 2.0
     upscaled_max_pixels: int = 40_000_000
+    pattern_fit: bool = True
 
 
 DEFAULT_SETTINGS = DetectorSettings()
@@ -293,6 +294,8 @@ def find_tags(
             if retry.failure is None:
                 fit = retry
                 break
+        if fit.failure is not None and settings.pattern_fit:
+            fit = _pattern_fitted(image, [c, *others], tag_id, fit)
         tags.append(TagQuad(id=tag_id, corners=fit.corners, failure=fit.failure))
     return tags
 
@@ -305,6 +308,20 @@ def _refined(image: np.ndarray, corners: np.ndarray, tag_id: int) -> EdgeFit:
         if wrong > MAX_MISREAD_CELLS:
             return EdgeFit(corners, f"the refined corners misread {wrong} of 64 cells of the tag")
     return fit
+
+
+def _pattern_fitted(image: np.ndarray, starts: list[np.ndarray], tag_id: int, failed: EdgeFit) -> EdgeFit:
+    """The photometric fit's corners from the first start it accepts, else ``failed``
+    with both reasons (see :mod:`vplan_cli.core.tag_fit`)."""
+    from vplan_cli.core.tag_fit import fit_tag_pattern
+
+    reasons = []
+    for start in starts:
+        fitted = fit_tag_pattern(image, start, tag_id)
+        if fitted.failure is None:
+            return EdgeFit(fitted.corners)
+        reasons.append(fitted.failure)
+    return EdgeFit(failed.corners, f"{failed.failure}; {reasons[0]}")
 
 
 def _detect(detector: cv2.aruco.ArucoDetector, image: np.ndarray) -> list[tuple[int, np.ndarray]]:
