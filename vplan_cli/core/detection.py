@@ -296,6 +296,10 @@ def find_tags(
                 break
         if fit.failure is not None and settings.pattern_fit:
             fit = _pattern_fitted(image, [c, *others], tag_id, fit)
+        elif settings.pattern_fit and TagQuad(tag_id, fit.corners).width_px < (
+            TAG_CELLS * STEP_FIT_BELOW_PX
+        ):
+            fit = _heavy_blur_fitted(image, fit, tag_id)
         tags.append(TagQuad(id=tag_id, corners=fit.corners, failure=fit.failure))
     return tags
 
@@ -322,6 +326,28 @@ def _pattern_fitted(image: np.ndarray, starts: list[np.ndarray], tag_id: int, fa
             return EdgeFit(fitted.corners)
         reasons.append(fitted.failure)
     return EdgeFit(failed.corners, f"{failed.failure}; {reasons[0]}")
+
+
+PATTERN_FIT_SIGMA_CELLS = 0.45
+"""A small tag (cells under :data:`STEP_FIT_BELOW_PX`) whose photometric fit finds a blur
+sigma of at least this many cells takes the fit's corners instead of the edge refinement's:
+the blur of neighbouring cell edges overlaps and biases the edge profiles, while the fit
+models every edge at once. On renders (``benchmarks/bench_pattern_fit.py``, blur 0.45..0.6
+cell) the edge refinement is 0.06 px median, 0.14 px max off, the fit 0.011 / 0.028 px; no
+photograph tag has a fitted sigma above 0.34 cell (there the fit, whose Gaussian blur does
+not model sharpened or resampled images, is worse than the edges: median 0.125 against
+0.085 px from AprilTag 3 over all tags), so they keep the edge refinement."""
+
+
+def _heavy_blur_fitted(image: np.ndarray, fit: EdgeFit, tag_id: int) -> EdgeFit:
+    """The photometric fit's corners for a heavily blurred small tag, else ``fit``."""
+    from vplan_cli.core.tag_fit import fit_tag_pattern
+
+    fitted = fit_tag_pattern(image, fit.corners, tag_id)
+    cell = TagQuad(tag_id, fit.corners).width_px / TAG_CELLS
+    if fitted.failure is None and fitted.sigma_px >= PATTERN_FIT_SIGMA_CELLS * cell:
+        return EdgeFit(fitted.corners)
+    return fit
 
 
 def _detect(detector: cv2.aruco.ArucoDetector, image: np.ndarray) -> list[tuple[int, np.ndarray]]:
