@@ -3,9 +3,10 @@
 The reference centres were made by ``tests/data/apriltag_photos/make_reference.py``
 (pupil-apriltags, AprilTag's pixel convention converted to OpenCV's). Measured with the
 default settings (``benchmarks/bench_markers.py --photos``): 107 of the 110 reference tags
-found, all 72 that are at least 20 px wide; the 105 refined centres within median 0.085 px,
-p90 0.43 px, max 0.70 px of AprilTag 3's (all 107, the 2 flagged unrefined included:
-median 0.085, p90 0.449, max 1.01 px). The 19 other detections are real tags AprilTag 3
+found, all 72 that are at least 20 px wide; all 107 centres within median 0.085 px, p90
+0.449 px, max 0.70 px of AprilTag 3's (1 flagged unrefined; dt_multiple_09's thin tag,
+whose edge refinement fails, is fitted photometrically: 1.01 -> 0.45 px); the 106 refined
+ones median 0.092, p90 0.450, max 0.70 px. The 19 other detections are real tags AprilTag 3
 misses, checked by eye and listed in ``more_tags.json`` (22 tags: ``--refine apriltag``
 finds 3 more).
 """
@@ -103,18 +104,28 @@ def test_refined_centres_agree_with_apriltag3() -> None:
     found = [(q, d) for _, q, d in _matches() if q is not None]
     assert len(found) >= 107
     refined = np.array([d for q, d in found if q.failure is None])
-    assert refined.size >= 105
+    assert refined.size >= 106  # measured 106 (105 edge-refined, 1 pattern-fitted)
     assert np.median(refined) < 0.2  # measured 0.085
-    assert np.percentile(refined, 90) < 0.45  # measured 0.430
+    # measured 0.4501: dt_multiple_09's thin tag, fitted by the pattern fallback at 0.454 px,
+    # now counts as refined (0.430 without it); the goal is over all tags (the next test:
+    # p90 0.449)
+    assert np.percentile(refined, 90) < 0.46
     assert refined.max() < 0.8  # measured 0.70
 
 
 def test_centres_with_the_flagged_ones() -> None:
-    """All found centres, flagged included: the median and the count of flagged tags."""
+    """All found centres, flagged included: the goals hold over every tag.
+
+    dt_multiple_09's thin tag (36 x 9 px), whose edge refinement fails, is fitted by the
+    photometric fallback (1.01 -> 0.45 px); the one tag still flagged is a NASA cube face
+    (id 0) that AprilTag 3 does not report.
+    """
     errors = np.array([d for _, q, d in _matches() if q is not None])
     flagged = [q for _, q, _ in _matches() if q is not None and q.failure is not None]
-    assert np.median(errors) < 0.2  # measured 0.085 (p90 0.449, max 1.01: a thin flagged tag)
-    assert len(flagged) <= 2  # measured 2: thin tags, cells about 1 px across
+    assert np.median(errors) < 0.2  # measured 0.085
+    assert np.percentile(errors, 90) < 0.45  # measured 0.449
+    assert errors.max() < 0.8  # measured 0.70 (1.01 without the pattern fit)
+    assert len(flagged) <= 1  # measured 0 among the reference tags (2 without the fit)
 
 
 @cache
