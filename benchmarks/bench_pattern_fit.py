@@ -13,6 +13,7 @@ Run: .venv/bin/python benchmarks/bench_pattern_fit.py [--draws N]
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import time
 from dataclasses import replace
@@ -56,7 +57,8 @@ def draw(seed: int, cells: tuple[float, float], blur: tuple[float, float]) -> di
     out: dict[str, object] = {"ratio": blur_px / cell_px}
     raw = [t for t in find_tags(grey, "none") if t.id == tag_id]
     edges = [
-        t for t in find_tags(grey, "edges", replace(DEFAULT_SETTINGS, pattern_fit=False))
+        t
+        for t in find_tags(grey, "edges", replace(DEFAULT_SETTINGS, pattern_fit=False))
         if t.id == tag_id
     ]
     if not raw or not edges:
@@ -100,7 +102,7 @@ def main() -> None:
         f"{'blur/cell':>10} | {'n':>3} | {'raw corners':>20} | {'edge refinement':>20} flag"
         f" | {'pattern fit':>20} refused | ms"
     )
-    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+    for lo, hi in itertools.pairwise(BINS):
         sel = [r for r in found if lo <= float(r["ratio"]) < hi]  # type: ignore[arg-type]
         if not sel:
             continue

@@ -314,9 +314,13 @@ def _refined(image: np.ndarray, corners: np.ndarray, tag_id: int) -> EdgeFit:
     return fit
 
 
-def _pattern_fitted(image: np.ndarray, starts: list[np.ndarray], tag_id: int, failed: EdgeFit) -> EdgeFit:
-    """The photometric fit's corners from the first start it accepts, else ``failed``
-    with both reasons (see :mod:`vplan_cli.core.tag_fit`)."""
+def _pattern_fitted(
+    image: np.ndarray, starts: list[np.ndarray], tag_id: int, failed: EdgeFit
+) -> EdgeFit:
+    """The photometric fit's corners from the first start it accepts.
+
+    Else ``failed``, with both reasons (see :mod:`vplan_cli.core.tag_fit`).
+    """
     from vplan_cli.core.tag_fit import fit_tag_pattern
 
     reasons = []

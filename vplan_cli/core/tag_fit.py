@@ -76,13 +76,12 @@ def image_noise(window: np.ndarray) -> float:
     return float(np.sqrt(np.pi / 2.0) / 6.0 * np.mean(np.abs(response)))
 
 
-def render_pattern(
-    params: np.ndarray, darkness: np.ndarray, uv: np.ndarray
-) -> np.ndarray:
+def render_pattern(params: np.ndarray, darkness: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Blurred model grey levels at pixels ``uv`` (N, 2).
 
     ``params``: 8 corner coordinates, sigma (px), white level, contrast, shading in x and
-    y (grey per tag side), the drop from white to the surround beyond the quiet zone; ``darkness`` (8, 8): 1 where a cell is black (row y, column x).
+    y (grey per tag side), the drop from white to the surround beyond the quiet zone;
+    ``darkness`` (8, 8): 1 where a cell is black (row y, column x).
     """
     from scipy.special import ndtr
 
@@ -105,7 +104,9 @@ def render_pattern(
     # the surround beyond the one-cell quiet zone: its own level (white minus ``drop``)
     q = 1.0 / n
     sx, sy = sigma * gxn, sigma * gyn
-    zone = (ndtr((x + q) / sx) - ndtr((x - 1 - q) / sx)) * (ndtr((y + q) / sy) - ndtr((y - 1 - q) / sy))
+    zone = (ndtr((x + q) / sx) - ndtr((x - 1 - q) / sx)) * (
+        ndtr((y + q) / sy) - ndtr((y - 1 - q) / sy)
+    )
     shading = white + gx * (x - 0.5) + gy * (y - 0.5)
     return np.asarray(shading - contrast * dark - drop * (1.0 - zone))
 
@@ -154,12 +155,16 @@ def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> Patt
     cell = side / n
     lo, hi = np.percentile(values, [5, 95])
     p0 = np.concatenate([start.ravel(), [0.3 * cell + 0.3, hi, max(hi - lo, 1.0), 0.0, 0.0, 0.0]])
-    lower = np.concatenate([start.ravel() - 2 * cell - 2, [0.05, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]])
-    upper = np.concatenate([start.ravel() + 2 * cell + 2, [3.0 * cell + 1, np.inf, np.inf, np.inf, np.inf, np.inf]])
+    lower = np.concatenate(
+        [start.ravel() - 2 * cell - 2, [0.05, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]]
+    )
+    upper = np.concatenate(
+        [start.ravel() + 2 * cell + 2, [3.0 * cell + 1, np.inf, np.inf, np.inf, np.inf, np.inf]]
+    )
     scale = np.concatenate([np.full(8, 0.1), [0.1, 1.0, 1.0, 1.0, 1.0, 1.0]])
 
     def residuals(p: np.ndarray) -> np.ndarray:
-        return render_pattern(p, darkness, uv) - values
+        return np.asarray(render_pattern(p, darkness, uv) - values)
 
     try:
         result = least_squares(
@@ -206,7 +211,9 @@ def model_misread_cells(image: np.ndarray, params: np.ndarray, darkness: np.ndar
 
     n = darkness.shape[0]
     g = (np.arange(n) + 0.5) / n
-    at = _map(_homography(params[:8].reshape(4, 2)), np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2))
+    at = _map(
+        _homography(params[:8].reshape(4, 2)), np.stack(np.meshgrid(g, g), axis=-1).reshape(-1, 2)
+    )
     seen = map_coordinates(np.asarray(image, float), [at[:, 1], at[:, 0]], order=1, mode="nearest")
     model = render_pattern(params, darkness, at)
     return int(np.sum(np.abs(seen - model) > MODEL_MISREAD_CONTRAST * params[10]))
