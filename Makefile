@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording bench-pattern-fit clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -171,6 +171,11 @@ bench-accuracy: $(STAMP)  # several minutes: each study says when it starts
 	$(PY) benchmarks/learning_motions.py
 	@echo "bench-accuracy 4/4: centres (benchmarks/compare_centres.py)" >&2
 	$(PY) benchmarks/compare_centres.py
+
+## The photometric tag fit (core/tag_fit.py) against the edge refinement on small blurred renders.
+bench-pattern-fit: $(STAMP)
+	$(PY) benchmarks/bench_pattern_fit.py --draws 120
+	$(PY) benchmarks/bench_pattern_fit.py --draws 80 --cells 2 3 --blur 1.2 1.8
 
 ## A continuous recording (issue 8): the CLI chain, then where the residual comes from.
 bench-recording: $(STAMP)  # about 3 minutes
