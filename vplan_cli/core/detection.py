@@ -4,6 +4,11 @@ The feature point of a tag is its centre, taken as the intersection of the tag's
 diagonals: a homography maps lines to lines, so this is the exact image of the centre,
 unlike the mean of the four corners (biased under perspective).
 
+Corners: the detector's quad refined by edge profiles (:func:`refine_by_edges`); where
+that fails from every start, or on a small tag whose blur spans half a cell or more, by a
+photometric fit of the tag's known code (:mod:`vplan_cli.core.tag_fit`), accepted only when
+its checks pass; a tag neither can refine keeps the detector's corners and is flagged.
+
 Pixel convention: integer ``(u, v)`` is the centre of pixel ``(row v, column u)`` (OpenCV's;
 the AprilTag C library puts pixel centres at ``i + 0.5``).
 """
@@ -134,7 +139,12 @@ class DetectorSettings:
     ``minMarkerPerimeterRate`` 0.01 (nothing new), linear upscaling (misses the NASA tag).
     The pass is left out where the upscaled image would exceed ``upscaled_max_pixels``
     (a 10 Mpx image at 2x; memory and time), where tags are seldom that small.
-    See docs/pitfalls.md.
+
+    ``pattern_fit``: the photometric fit of the tag's code (:mod:`vplan_cli.core.tag_fit`)
+    for tags whose edge refinement fails from every start (photographs: the 36 x 9 px tag
+    of dt_multiple_09 1.01 -> 0.45 px from AprilTag 3; flagged 2 -> 1) and for tags under
+    32 px wide whose fitted blur is at least :data:`PATTERN_FIT_SIGMA_CELLS` (renders with
+    2-3 px cells and 1.2-1.8 px blur: max 0.22 -> 0.014 px). See docs/pitfalls.md.
     """
 
     adaptive_window_max: int = 33
