@@ -142,8 +142,8 @@ class DetectorSettings:
 
     ``pattern_fit``: the photometric fit of the tag's code (:mod:`vplan_cli.core.tag_fit`)
     for tags whose edge refinement fails from every start (photographs: the 36 x 9 px tag
-    of dt_multiple_09 1.01 -> 0.45 px from AprilTag 3; flagged 2 -> 1) and for tags under
-    32 px wide whose fitted blur is at least :data:`PATTERN_FIT_SIGMA_CELLS` (renders with
+    of dt_multiple_09 1.01 -> 0.45 px from AprilTag 3; flagged 2 -> 1) and for small tags
+    whose fitted blur is at least :data:`PATTERN_FIT_SIGMA_CELLS` (renders with
     2-3 px cells and 1.2-1.8 px blur: max 0.22 -> 0.014 px). See docs/pitfalls.md.
     """
 
@@ -306,9 +306,7 @@ def find_tags(
                 break
         if fit.failure is not None and settings.pattern_fit:
             fit = _pattern_fitted(image, [c, *others], tag_id, fit)
-        elif settings.pattern_fit and TagQuad(tag_id, fit.corners).width_px < (
-            TAG_CELLS * STEP_FIT_BELOW_PX
-        ):
+        elif settings.pattern_fit and fit.blur_cells >= PATTERN_FIT_GATE_CELLS:
             fit = _heavy_blur_fitted(image, fit, tag_id)
         tags.append(TagQuad(id=tag_id, corners=fit.corners, failure=fit.failure))
     return tags
@@ -343,7 +341,7 @@ def _pattern_fitted(
 
 
 PATTERN_FIT_SIGMA_CELLS = 0.45
-"""A small tag (cells under :data:`STEP_FIT_BELOW_PX`) whose photometric fit finds a blur
+"""A small tag (see :data:`PATTERN_FIT_GATE_CELLS`) whose photometric fit finds a blur
 sigma of at least this many cells takes the fit's corners instead of the edge refinement's:
 the blur of neighbouring cell edges overlaps and biases the edge profiles, while the fit
 models every edge at once. On renders (``benchmarks/bench_pattern_fit.py``, blur 0.45..0.6
@@ -353,12 +351,33 @@ not model sharpened or resampled images, is worse than the edges: median 0.125 a
 0.085 px from AprilTag 3 over all tags), so they keep the edge refinement."""
 
 
+PATTERN_FIT_GATE_CELLS = 0.35
+"""The photometric fit is tried on an edge-refined tag only where a side's blurred-step
+fit (cells under :data:`STEP_FIT_BELOW_PX`) found a sigma of at least this many cells: on
+renders (100 draws, cells 2..5 px, blur 0.6..1.8 px) that sigma was at least the pattern
+fit's, and every tag whose fitted sigma reached :data:`PATTERN_FIT_SIGMA_CELLS` had one of
+0.45 or more. It spares sharper tags the fit's cost."""
+
+
+PATTERN_FIT_ESTIMATE_CELLS = (0.4, 1.5)
+"""The full fit runs only where the cheap blur estimate with the corners held
+(:func:`vplan_cli.core.tag_fit.blur_estimate`, 5 ms) is in this range, in cells: on renders
+it is within 0.01 cell of the full fit's sigma near :data:`PATTERN_FIT_SIGMA_CELLS`; on
+the photographs 41 of the 46 gated tags are below 0.4 (full fits 0.30..0.37) and 5 come out
+at 1.6..3.4 cells, their model wrong (full fits 0.1 cell): 2 full fits over the 24
+photographs instead of 46, CPU 452 -> 251 ms per photograph (194 without the pattern fit;
+under load)."""
+
+
 def _heavy_blur_fitted(image: np.ndarray, fit: EdgeFit, tag_id: int) -> EdgeFit:
     """The photometric fit's corners for a heavily blurred small tag, else ``fit``."""
-    from vplan_cli.core.tag_fit import fit_tag_pattern
+    from vplan_cli.core.tag_fit import blur_estimate, fit_tag_pattern
 
-    fitted = fit_tag_pattern(image, fit.corners, tag_id)
     cell = TagQuad(tag_id, fit.corners).width_px / TAG_CELLS
+    first = blur_estimate(image, fit.corners, tag_id) / cell
+    if not PATTERN_FIT_ESTIMATE_CELLS[0] <= first <= PATTERN_FIT_ESTIMATE_CELLS[1]:
+        return fit
+    fitted = fit_tag_pattern(image, fit.corners, tag_id)
     if fitted.failure is None and fitted.sigma_px >= PATTERN_FIT_SIGMA_CELLS * cell:
         return EdgeFit(fitted.corners)
     return fit
@@ -457,6 +476,9 @@ class EdgeFit:
 
     corners: np.ndarray
     failure: str | None = None
+    blur_cells: float = 0.0
+    """The largest blur sigma of the final pass's blurred-step fits, in cells of its side
+    (0 where no side was step-fitted)."""
 
 
 def _side_points(image: np.ndarray, H: np.ndarray, side: int) -> tuple[np.ndarray, float]:
@@ -681,6 +703,7 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
             return EdgeFit(start, "degenerate corners")
         lines = []
         cell = np.inf
+        blur_cells = 0.0
         for side in range(4):
             sampled, side_cell = _side_points(image, H, side)
             points: np.ndarray | None = sampled
@@ -691,6 +714,8 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
                     # they reach under a pixel; the wide fit of the earlier passes
                     # (5 of 7 such photograph tags refined, then 0.16..0.63 px off AprilTag 3)
                     stepped = _fit_blurred_step(image, H, side, (0.9, 0.9))
+                if stepped is not None:
+                    blur_cells = max(blur_cells, stepped[1] / side_cell)
                 if stepped is None:
                     points = None
                 elif len(sampled) < 6 or 0.5 * side_cell < PLATEAU_SIGMAS * stepped[1]:
@@ -717,7 +742,7 @@ def refine_by_edges(grey: np.ndarray, corners: np.ndarray, iterations: int = 5) 
         quad = new
         if final:
             break
-    return EdgeFit(quad)
+    return EdgeFit(quad, blur_cells=blur_cells)
 
 
 MAX_MISREAD_CELLS = 8

@@ -76,6 +76,36 @@ def image_noise(window: np.ndarray) -> float:
     return float(np.sqrt(np.pi / 2.0) / 6.0 * np.mean(np.abs(response)))
 
 
+def _basis(corners: np.ndarray, sigma: float, darkness: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(N, 5) model terms at pixels ``uv``: 1, x - 1/2, y - 1/2, -dark, -surround.
+
+    The grey level is their combination with (white, shading x, shading y, contrast, drop):
+    ``dark`` is the blurred black of the code's cells, ``surround`` the blurred indicator of
+    beyond the one-cell quiet zone.
+    """
+    from scipy.special import ndtr
+
+    G = np.linalg.inv(_homography(corners))
+    h = uv @ G[:, :2].T + G[:, 2]
+    w = h[:, 2]
+    x, y = h[:, 0] / w, h[:, 1] / w
+    # blur sigma in tag units across x- and y-edges: sigma times the coordinates' gradients
+    sx = sigma * np.hypot(G[0, 0] - x * G[2, 0], G[0, 1] - x * G[2, 1]) / np.abs(w)
+    sy = sigma * np.hypot(G[1, 0] - y * G[2, 0], G[1, 1] - y * G[2, 1]) / np.abs(w)
+    n = darkness.shape[0]
+    k = np.arange(n + 1) / n
+    ex = ndtr((x[:, None] - k[None, :]) / sx[:, None])
+    ey = ndtr((y[:, None] - k[None, :]) / sy[:, None])
+    bx = ex[:, :-1] - ex[:, 1:]  # (N, n): inside column i
+    by = ey[:, :-1] - ey[:, 1:]
+    dark = np.einsum("ni,ji,nj->n", bx, darkness, by)
+    q = 1.0 / n
+    zone = (ndtr((x + q) / sx) - ndtr((x - 1 - q) / sx)) * (
+        ndtr((y + q) / sy) - ndtr((y - 1 - q) / sy)
+    )
+    return np.column_stack([np.ones_like(x), x - 0.5, y - 0.5, -dark, zone - 1.0])
+
+
 def render_pattern(params: np.ndarray, darkness: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """Blurred model grey levels at pixels ``uv`` (N, 2).
 
@@ -83,32 +113,71 @@ def render_pattern(params: np.ndarray, darkness: np.ndarray, uv: np.ndarray) -> 
     y (grey per tag side), the drop from white to the surround beyond the quiet zone;
     ``darkness`` (8, 8): 1 where a cell is black (row y, column x).
     """
-    from scipy.special import ndtr
-
-    corners = params[:8].reshape(4, 2)
     sigma, white, contrast, gx, gy, drop = params[8:14]
-    G = np.linalg.inv(_homography(corners))
+    levels = np.array([white, gx, gy, contrast, drop])
+    return np.asarray(_basis(params[:8].reshape(4, 2), sigma, darkness, uv) @ levels)
+
+
+def _tag_pixels(
+    img: np.ndarray, start: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]] | str:
+    """Pixels (N, 2) and values of the black square plus the fitted margin, and the window."""
+    from vplan_cli.core.detection import _map
+
+    try:
+        H = _homography(start)
+    except DegenerateGeometryError:
+        return "degenerate corners"
+    m = FIT_MARGIN_CELLS / n
+    outline = _map(H, np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]]))
+    u0, v0 = np.floor(outline.min(axis=0)).astype(int) - 1
+    u1, v1 = np.ceil(outline.max(axis=0)).astype(int) + 2
+    rows, cols = img.shape
+    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, cols), min(v1, rows)
+    if u1 - u0 < 4 or v1 - v0 < 4:
+        return "the tag is outside the image"
+    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
+    uv = np.column_stack([uu.ravel(), vv.ravel()])
+    G = np.linalg.inv(H)
     h = uv @ G[:, :2].T + G[:, 2]
-    w = h[:, 2]
-    x, y = h[:, 0] / w, h[:, 1] / w
-    # image gradients of the tag coordinates x and y (per px)
-    gxn = np.hypot(G[0, 0] - x * G[2, 0], G[0, 1] - x * G[2, 1]) / np.abs(w)
-    gyn = np.hypot(G[1, 0] - y * G[2, 0], G[1, 1] - y * G[2, 1]) / np.abs(w)
-    n = darkness.shape[0]
-    k = np.arange(n + 1) / n
-    ex = ndtr((x[:, None] - k[None, :]) / (sigma * gxn[:, None]))
-    ey = ndtr((y[:, None] - k[None, :]) / (sigma * gyn[:, None]))
-    bx = ex[:, :-1] - ex[:, 1:]  # (N, n): inside column i
-    by = ey[:, :-1] - ey[:, 1:]
-    dark = np.einsum("ni,ji,nj->n", bx, darkness, by)
-    # the surround beyond the one-cell quiet zone: its own level (white minus ``drop``)
-    q = 1.0 / n
-    sx, sy = sigma * gxn, sigma * gyn
-    zone = (ndtr((x + q) / sx) - ndtr((x - 1 - q) / sx)) * (
-        ndtr((y + q) / sy) - ndtr((y - 1 - q) / sy)
+    xy = h[:, :2] / h[:, 2:3]
+    w_centre = G[2] @ np.append(start.mean(axis=0), 1.0)
+    inside = np.all((xy >= -m) & (xy <= 1 + m), axis=1) & (h[:, 2] * w_centre > 0)
+    uv = uv[inside]
+    if len(uv) < 40:
+        return "too few pixels"
+    values = img[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    return uv, values, (int(u0), int(v0), int(u1), int(v1))
+
+
+def blur_estimate(image: np.ndarray, corners: np.ndarray, tag_id: int) -> float:
+    """The blur sigma (px) of the pattern model with the corners held.
+
+    The levels by linear least squares per sigma: a cheap first look before
+    :func:`fit_tag_pattern`; nan if the tag has too few pixels.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from vplan_cli.core.rendering import tag_pattern
+
+    img = np.asarray(image, dtype=float)
+    start = np.asarray(corners, dtype=float)
+    darkness = (tag_pattern(tag_id, border_cells=0) < 128).astype(float)
+    got = _tag_pixels(img, start, darkness.shape[0])
+    if isinstance(got, str):
+        return float("nan")
+    uv, values, _ = got
+    cell = float(np.mean(np.linalg.norm(start - np.roll(start, -1, 0), axis=1))) / darkness.shape[0]
+
+    def cost(sigma: float) -> float:
+        A = _basis(start, sigma, darkness, uv)
+        levels = np.linalg.lstsq(A, values, rcond=None)[0]
+        return float(np.sum((A @ levels - values) ** 2))
+
+    found = minimize_scalar(
+        cost, bounds=(0.05, 3.0 * cell + 1.0), method="bounded", options={"xatol": 0.01}
     )
-    shading = white + gx * (x - 0.5) + gy * (y - 0.5)
-    return np.asarray(shading - contrast * dark - drop * (1.0 - zone))
+    return float(found.x)
 
 
 def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> PatternFit:
@@ -120,37 +189,18 @@ def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> Patt
     """
     from scipy.optimize import least_squares
 
-    from vplan_cli.core.detection import MAX_MISREAD_CELLS, _map
+    from vplan_cli.core.detection import MAX_MISREAD_CELLS
     from vplan_cli.core.rendering import tag_pattern
 
     img = np.asarray(image, dtype=float)
     start = np.asarray(corners, dtype=float)
-    try:
-        H = _homography(start)
-    except DegenerateGeometryError:
-        return PatternFit(start, "photometric fit: degenerate corners")
     code = tag_pattern(tag_id, border_cells=0)
     n = code.shape[0]
     darkness = (code < 128).astype(float)
-    m = FIT_MARGIN_CELLS / n
-    outline = _map(H, np.array([[-m, -m], [1 + m, -m], [1 + m, 1 + m], [-m, 1 + m]]))
-    u0, v0 = np.floor(outline.min(axis=0)).astype(int) - 1
-    u1, v1 = np.ceil(outline.max(axis=0)).astype(int) + 2
-    rows, cols = img.shape
-    u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, cols), min(v1, rows)
-    if u1 - u0 < 4 or v1 - v0 < 4:
-        return PatternFit(start, "photometric fit: the tag is outside the image")
-    uu, vv = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
-    uv = np.column_stack([uu.ravel(), vv.ravel()])
-    G = np.linalg.inv(H)
-    h = uv @ G[:, :2].T + G[:, 2]
-    xy = h[:, :2] / h[:, 2:3]
-    w_centre = G[2] @ np.append(start.mean(axis=0), 1.0)
-    inside = np.all((xy >= -m) & (xy <= 1 + m), axis=1) & (h[:, 2] * w_centre > 0)
-    uv = uv[inside]
-    values = img[uv[:, 1].astype(int), uv[:, 0].astype(int)]
-    if len(values) < 40:
-        return PatternFit(start, "photometric fit: too few pixels")
+    got = _tag_pixels(img, start, n)
+    if isinstance(got, str):
+        return PatternFit(start, f"photometric fit: {got}")
+    uv, values, (u0, v0, u1, v1) = got
     side = float(np.mean(np.linalg.norm(start - np.roll(start, -1, 0), axis=1)))
     cell = side / n
     lo, hi = np.percentile(values, [5, 95])
