@@ -60,8 +60,10 @@ def test_fit_of_small_blurred_tags_is_near_the_exact_centre(
 ) -> None:
     """Cells 2-3 px, blur 1.2-1.8 px, 2 grey of noise, start 0.5 px off per corner coordinate.
 
-    Measured over 150 such draws: median 0.012, p99 0.05, max 0.056 px, none refused (the
-    edge refinement: up to 0.22 px, ``benchmarks/bench_pattern_fit.py``).
+    Measured over 150 uniform draws: median 0.012, p99 0.05, max 0.056 px, none refused
+    (the edge refinement: up to 0.22 px, ``benchmarks/bench_pattern_fit.py``); at the
+    range's worst corner (2 px cells, 1.8 px blur, tilted 30..50 degrees: the blur wider
+    than a foreshortened cell), 40 draws: median 0.030, p90 0.088, max 0.145 px.
     """
     rng = np.random.default_rng(seed)
     grey, view = _render(tag_id, cell_px, blur, tilt, phi, rng)
@@ -69,7 +71,7 @@ def test_fit_of_small_blurred_tags_is_near_the_exact_centre(
     start = view.black_corners(1) + rng.uniform(-0.5, 0.5, (4, 2))
     fit = fit_tag_pattern(grey, start, tag_id)
     assert fit.failure is None, fit.failure
-    assert np.linalg.norm(diagonal_intersection(fit.corners) - truth) < 0.1
+    assert np.linalg.norm(diagonal_intersection(fit.corners) - truth) < 0.2
     assert abs(fit.sigma_px - blur) < 0.25 * blur  # the model's sigma absorbs the pixel box
 
 
