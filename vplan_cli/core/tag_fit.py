@@ -203,30 +203,34 @@ def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> Patt
     uv, values, (u0, v0, u1, v1) = got
     side = float(np.mean(np.linalg.norm(start - np.roll(start, -1, 0), axis=1)))
     cell = side / n
-    lo, hi = np.percentile(values, [5, 95])
-    p0 = np.concatenate([start.ravel(), [0.3 * cell + 0.3, hi, max(hi - lo, 1.0), 0.0, 0.0, 0.0]])
-    lower = np.concatenate(
-        [start.ravel() - 2 * cell - 2, [0.05, -np.inf, 0.0, -np.inf, -np.inf, -np.inf]]
-    )
-    upper = np.concatenate(
-        [start.ravel() + 2 * cell + 2, [3.0 * cell + 1, np.inf, np.inf, np.inf, np.inf, np.inf]]
-    )
-    scale = np.concatenate([np.full(8, 0.1), [0.1, 1.0, 1.0, 1.0, 1.0, 1.0]])
+    # variable projection: the levels are linear, solved per evaluation; the corners and
+    # sigma are the nonlinear parameters
+    p0 = np.concatenate([start.ravel(), [0.3 * cell + 0.3]])
+    lower = np.concatenate([start.ravel() - 2 * cell - 2, [0.05]])
+    upper = np.concatenate([start.ravel() + 2 * cell + 2, [3.0 * cell + 1]])
+
+    def levels_of(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        A = _basis(p[:8].reshape(4, 2), float(p[8]), darkness, uv)
+        return A, np.linalg.lstsq(A, values, rcond=None)[0]
 
     def residuals(p: np.ndarray) -> np.ndarray:
-        return np.asarray(render_pattern(p, darkness, uv) - values)
+        A, levels = levels_of(p)
+        return np.asarray(A @ levels - values)
 
     try:
         result = least_squares(
-            residuals, p0, bounds=(lower, upper), x_scale=scale, method="trf", max_nfev=200
+            residuals, p0, bounds=(lower, upper), x_scale=0.1, method="trf", max_nfev=200
         )
+        _, lv = levels_of(result.x)
     except (np.linalg.LinAlgError, DegenerateGeometryError, ValueError):
         return PatternFit(start, "photometric fit: degenerate corners during the fit")
+    # (corners, sigma, white, contrast, shading x, shading y, drop), as render_pattern
+    params = np.concatenate([result.x, [lv[0], lv[3], lv[1], lv[2], lv[4]]])
     fitted = result.x[:8].reshape(4, 2)
     sigma = float(result.x[8])
     rms = float(np.sqrt(np.mean(result.fun**2)))
     noise = image_noise(img[v0:v1, u0:u1])
-    contrast = float(result.x[10])
+    contrast = float(params[10])
 
     def refuse(why: str) -> PatternFit:
         return PatternFit(start, f"photometric fit: {why}", sigma, rms, noise)
@@ -240,7 +244,7 @@ def fit_tag_pattern(image: np.ndarray, corners: np.ndarray, tag_id: int) -> Patt
     shift = float(np.linalg.norm(fitted - start, axis=1).max())
     if shift > max(FIT_MAX_SHIFT_CELLS * cell, 1.0):
         return refuse(f"a corner moved {shift:.1f} px")
-    wrong = model_misread_cells(img, result.x, darkness)
+    wrong = model_misread_cells(img, params, darkness)
     if wrong > MAX_MISREAD_CELLS:
         return refuse(f"the fitted corners misread {wrong} of 64 cells")
     return PatternFit(fitted, None, sigma, rms, noise)
