@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from tests.lens_scenes import lens_scene
@@ -80,30 +80,64 @@ lens_strategy = st.tuples(
 ).map(lambda p: Lens(K, p[0], np.array([p[1], p[2], p[3], p[4], 0.0])))
 
 
+def _ideal_pixels(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return project(K, features_in_camera(bTc, ROBOT.fkine(q), POINTS))
+
+
+VALID_FRACTION = 0.9
+"""Drawn points stay within this fraction of the lens model's valid radius."""
+
+
+@st.composite
+def lens_and_pose(draw: st.DrawFn) -> tuple[Lens, np.ndarray]:
+    """A lens and a pose whose ideal image lies inside the lens's valid domain.
+
+    The pose is drawn first (between ``qr`` and the desired joints, plus an offset); the
+    lens's coefficients are then halved until its valid radius holds every point with a
+    margin: the lens model is only defined there (beyond it the distortion folds over, and
+    the servo stops as diverged).
+    """
+    s = draw(st.floats(0, 1))
+    offset = np.array(draw(st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6)))
+    q = (1 - s) * ROBOT.qr + s * Q_DESIRED + offset
+    lens = draw(lens_strategy)
+    z = features_in_camera(bTc, ROBOT.fkine(q), POINTS)[:, 2]
+    assume(z.min() >= 0.2)  # in front of the camera: a precondition, not the lens domain
+    r = float(np.hypot(*lens.normalise(_ideal_pixels(q)[0]).T).max())
+    while not r < VALID_FRACTION * lens.valid_radius:  # pinhole (D = 0) is valid everywhere
+        lens = Lens(lens.K, lens.model, lens.D[: len(lens.coefficients())] / 2)
+    return lens, q
+
+
 @settings(max_examples=25, deadline=None)
-@given(
-    lens=lens_strategy,
-    offset=st.lists(st.floats(-0.5, 0.5), min_size=6, max_size=6).map(np.array),
-    s=st.floats(0, 1),
-)
+@given(lens_and_pose())
 def test_servo_jacobian_through_the_lens_against_finite_differences(
-    lens: Lens, offset: np.ndarray, s: float
+    drawn: tuple[Lens, np.ndarray],
 ) -> None:
     """``∂p_d/∂q = A J_d A⁻¹ J`` (skewed K), against central differences of the real pixels."""
-    q = (1 - s) * ROBOT.qr + s * Q_DESIRED + offset
+    lens, q = drawn
 
     def real(q: np.ndarray) -> np.ndarray:
         uv, _ = project(K, features_in_camera(bTc, ROBOT.fkine(q), POINTS))
         return lens.distort(uv).ravel()
 
-    cX = features_in_camera(bTc, ROBOT.fkine(q), POINTS)
-    if cX[:, 2].min() < 0.2:
-        return
-    uv, z = project(K, cX)
-    lens.check_valid(lens.normalise(uv), "test")
+    uv, z = _ideal_pixels(q)
+    lens.check_valid(lens.normalise(uv), "test")  # the strategy's promise
     J = through_lens(
         FeatureJacobian.from_pose(K, bTc)(uv, z, ROBOT.jacob0(q), ROBOT.fkine(q)), lens, uv
     )
     h = 1e-6
     J_fd = np.column_stack([(real(q + h * e) - real(q - h * e)) / (2 * h) for e in np.eye(6)])
     assert np.abs(J - J_fd).max() <= 1e-5 * max(1.0, np.abs(J_fd).max())
+
+
+@settings(max_examples=10, deadline=None)
+@given(k1=st.floats(-0.4, -0.02), beyond=st.floats(1.001, 3.0))
+def test_points_beyond_the_valid_radius_are_refused(k1: float, beyond: float) -> None:
+    """Planned waypoints past the radius where the distortion folds over: a clear refusal."""
+    lens = Lens(K, "plumb_bob", np.array([k1, 0.0, 0.0, 0.0, 0.0]))
+    assert np.isclose(lens.valid_radius, np.sqrt(-1 / (3 * k1)), rtol=1e-3)  # d(r + k1 r³)/dr = 0
+    x = np.array([[beyond * lens.valid_radius, 0.0]])
+    uv = (K @ np.column_stack([x, np.ones(1)]).T).T[:, :2]
+    with pytest.raises(DegenerateGeometryError, match="valid radius"):
+        distort_path(lens, uv[None])

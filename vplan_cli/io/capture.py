@@ -17,7 +17,7 @@ from pydantic import Field, FiniteFloat, field_validator, model_validator
 from vplan_cli.errors import InputError, StageError
 from vplan_cli.io.common import SENSOR_BOUND, Matrix3, Model, Radians
 from vplan_cli.io.features import REQUIRED_ROLES, ImageSize, Role, RoleImages
-from vplan_cli.io.files import Outputs, read_model
+from vplan_cli.io.files import Outputs, c_library_stderr, read_model
 
 CAPTURE_NAME = "capture.json"
 
@@ -313,9 +313,11 @@ def load_image(
     if not path.is_file():
         msg = f"images.{role}: image file {name} not found"
         raise InputError(msg, capture_path)
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    with c_library_stderr() as said:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        msg = f"images.{role}: cannot decode image file {name}"
+        why = f" ({said[-1]})" if said else ""
+        msg = f"images.{role}: cannot decode image file {name}{why}"
         raise InputError(msg, capture_path)
     if image.dtype != np.uint8:
         msg = f"images.{role}: {name} is not an 8-bit image ({image.dtype})"

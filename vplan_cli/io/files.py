@@ -57,6 +57,33 @@ def read_model(path: Path, model: type[M]) -> M:
         raise InputError(describe_validation_error(err), path) from None
 
 
+@contextmanager
+def c_library_stderr() -> Iterator[list[str]]:
+    """Keep what C libraries print on file descriptor 2 (libpng's ``libpng error: ...``).
+
+    The contract allows one stderr line; a decoder's own complaint becomes part of the
+    message instead (the list is filled on exit).
+    """
+    import tempfile
+
+    said: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2: nothing to keep
+        yield said
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read(4096).decode("utf-8", "replace")
+            said.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
 def _reject_constant(name: str) -> float:
     msg = f"non-finite number {name} is not allowed"
     raise ValueError(msg)

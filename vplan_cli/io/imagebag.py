@@ -36,7 +36,7 @@ from vplan_cli.io.bags import (
     writing_typestore,
     wrong_type,
 )
-from vplan_cli.io.files import Outputs, atomic_path, is_ros2_bag_dir
+from vplan_cli.io.files import Outputs, atomic_path, c_library_stderr, is_ros2_bag_dir
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
@@ -361,9 +361,11 @@ def decode_image(msg: Any, msgtype: str, where: str) -> tuple[np.ndarray, bytes 
         msg_0 = f"{where}: compressed format {msg.format!r} not supported (png, jpeg)"
         raise InputError(msg_0)
     raw = bytes(np.asarray(msg.data, dtype=np.uint8).tobytes())
-    decoded = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    with c_library_stderr() as said:
+        decoded = cv2.imdecode(np.frombuffer(raw, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if decoded is None or decoded.dtype != np.uint8:
-        msg_0 = f"{where}: {kind} data does not decode to an 8-bit image"
+        why = f" ({said[-1]})" if said else ""
+        msg_0 = f"{where}: {kind} data does not decode to an 8-bit image{why}"
         raise InputError(msg_0)
     return np.asarray(decoded), raw, kind
 
