@@ -122,3 +122,60 @@ def test_the_library_raises_only_the_vplan_hierarchy(package: str) -> None:
         and call.func.id in builtin
     ]
     assert bare == [], f"bare built-in exceptions raised: {bare}"
+
+
+COMMANDS = ["simulate", "capture", "extract", "reconstruct", "plan", "servo", "figures", "sweep"]
+CONTRACT_USAGE = {
+    "simulate": "SCENE",
+    "capture": "BAG",
+    "extract": "CAPTURE",
+    "reconstruct": "FEATURES",
+    "plan": "PARAMS",
+    "servo": "TRAJ.csv",
+    "figures": "[RUNBAG ...]",
+    "sweep": "SPEC",
+}
+
+
+def _help(*args: str, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> str:
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit) as leave:
+        main([*args, "--help"])
+    assert leave.value.code == 0
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", ["", *COMMANDS])
+def test_help_names_values_as_the_contract_does(
+    command: str, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No typer type (``<bool>``, ``<path>``, ``<list[Path]>``) and one usage-line style."""
+    text = _help(*([command] if command else []), capsys=capsys, monkeypatch=monkeypatch)
+    assert not re.search(r"<\w[^>]*>", text.replace("<role>", "")), text
+    assert "list[" not in text
+    assert not re.search(r"\{\w+\}", text)
+    if command:
+        usage = next(line for line in text.splitlines() if "Usage:" in line).split()
+        assert usage[1:] == ["vplan", command, "[OPTIONS]", *CONTRACT_USAGE[command].split()]
+        for flag in ("--out", "--help"):
+            assert flag in text
+
+
+def test_help_gives_the_contract_names_of_values(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The names of docs/contract.md's command table: ``--out DIR``, ``--noise PX``, ..."""
+    simulate = _help("simulate", capsys=capsys, monkeypatch=monkeypatch)
+    assert re.search(r"--out +DIR ", simulate) and re.search(r"--noise +PX ", simulate)
+    assert re.search(r"--omit-lens +Leave", simulate)  # a flag: no type
+    plan = _help("plan", capsys=capsys, monkeypatch=monkeypatch)
+    assert re.search(r"--out +TRAJ\.csv ", plan) and re.search(r"--keep-in-view +WxH\|auto ", plan)
+    recon = _help("reconstruct", capsys=capsys, monkeypatch=monkeypatch)
+    assert re.search(r"--center +centroid\|origin\|paper ", recon)
+
+
+def test_a_missing_argument_is_named_as_help_names_it(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as leave:
+        main(["servo"])
+    assert leave.value.code == 2
+    assert capsys.readouterr().err.startswith("error: TRAJ.csv: Missing argument")

@@ -12,6 +12,7 @@ import typer
 
 from vplan_cli.cli import capture_cmd, stages
 from vplan_cli.cli.figures_cmd import figures
+from vplan_cli.cli.flags import VplanCommand, VplanGroup
 from vplan_cli.cli.servo_cmd import servo
 from vplan_cli.cli.sweep_cmd import sweep
 
@@ -21,16 +22,17 @@ app = typer.Typer(
     no_args_is_help=False,  # the callback prints the help and exits 0 (not "error:" + help)
     add_completion=False,
     pretty_exceptions_enable=False,
+    cls=VplanGroup,
 )
 
-app.command("simulate")(stages.simulate)
-app.command("capture")(capture_cmd.capture)
-app.command("extract")(capture_cmd.extract)
-app.command("reconstruct")(stages.reconstruct)
-app.command("plan")(stages.plan)
-app.command("figures")(figures)
-app.command("servo")(servo)
-app.command("sweep")(sweep)
+app.command("simulate", cls=VplanCommand)(stages.simulate)
+app.command("capture", cls=VplanCommand)(capture_cmd.capture)
+app.command("extract", cls=VplanCommand)(capture_cmd.extract)
+app.command("reconstruct", cls=VplanCommand)(stages.reconstruct)
+app.command("plan", cls=VplanCommand)(stages.plan)
+app.command("figures", cls=VplanCommand)(figures)
+app.command("servo", cls=VplanCommand)(servo)
+app.command("sweep", cls=VplanCommand)(sweep)
 
 
 @app.callback(invoke_without_command=True)

@@ -7,6 +7,11 @@ remedy and setting through these tables.
 
 from __future__ import annotations
 
+from typing import Any
+
+import typer
+import typer.core
+
 from vplan_cli.errors import Remedy, VplanError
 
 REMEDY_FLAGS: dict[Remedy, str] = {
@@ -64,3 +69,144 @@ def render(err: VplanError) -> tuple[str, int]:
     text = err.describe(REMEDY_FLAGS, SETTING_FLAGS)
     code = USAGE_EXIT if err.source is None and err.setting in SETTING_FLAGS else err.exit_code
     return text, code
+
+
+# ----------------------------------------------------------------------------------------
+# How --help names the values: the contract's names (docs/contract.md), never typer's types
+
+OUT_METAVARS: dict[str, str] = {
+    "simulate": "DIR",
+    "capture": "DIR",
+    "extract": "FEATURES",
+    "reconstruct": "PARAMS",
+    "plan": "TRAJ.csv",
+    "servo": "RUNBAG",
+    "figures": "DIR",
+    "sweep": "DIR",
+}
+"""``--out`` per command."""
+
+METAVARS: dict[str, str] = {
+    "--noise": "PX",
+    "--seed": "N",
+    "--bag": "BAG",
+    "--fps": "F",
+    "--hold": "S",
+    "--move": "S",
+    "--topic": "TOPIC",
+    "--camera-info": "TOPIC",
+    "--frame": "ROLE=SPEC",
+    "--still": "ROLE,ROLE,...",
+    "--min-still": "S",
+    "--still-tolerance": "PX",
+    "--points": "N",
+    "--keep-in-view": "WxH|auto",
+    "--margin": "PX",
+    "--scene": "SCENE",
+    "--summary": "SUMMARY.json",
+    "--gain": "LAMBDA",
+    "--step": "S",
+    "--threshold": "PX",
+    "--final-threshold": "PX",
+    "--max-iterations": "N",
+    "--damping": "MU",
+    "--max-joint-step": "RAD",
+    "--stall-window": "N",
+    "--stall-ratio": "R",
+    "--intrinsics-error": "E",
+    "--camera-rotation-error": "DEG",
+    "--camera-translation-error": "M",
+    "--depth-error": "E",
+    "--start-tolerance": "PX",
+    "--trajectory": "TRAJ.csv",
+    "--label": "TEXT",
+    "--dpi": "N",
+    "--scheduler": "ADDRESS",
+    "--workers": "N",
+}
+"""Every option that takes a value and is not a choice: the contract's name of the value."""
+
+ARGUMENT_METAVARS: dict[str, str] = {
+    "simulate": "SCENE",
+    "capture": "BAG",
+    "extract": "CAPTURE",
+    "reconstruct": "FEATURES",
+    "plan": "PARAMS",
+    "servo": "TRAJ.csv",
+    "figures": "RUNBAG",
+    "sweep": "SPEC",
+}
+"""The positional argument of each command."""
+
+
+def _no_type(ctx: object) -> None:
+    """A type column left empty (a flag, or an argument already named by its metavar)."""
+    del ctx
+
+
+def _tidy(command: str, param: typer.core.TyperArgument | typer.core.TyperOption) -> None:
+    """Name ``param``'s value in --help as the contract does.
+
+    Raises:
+        KeyError: an option that takes a value has no name here (a test runs every --help).
+    """
+    if isinstance(param, typer.core.TyperArgument):
+        param.metavar = ARGUMENT_METAVARS[command]
+        setattr(param, "display_type_rich", _no_type)  # noqa: B010 (typer has no hook)
+        return
+    if param.is_flag or param.count:
+        param.metavar = ""
+        return
+    choices = param.type_descriptor.choices if param.type_descriptor.is_choice else None
+    if choices is not None:
+        param.metavar = "|".join(str(getattr(c, "value", c)) for c in choices)
+        return
+    name = next(o for o in param.opts if o.startswith("--"))
+    param.metavar = OUT_METAVARS[command] if name == "--out" else METAVARS[name]
+
+
+class VplanCommand(typer.core.TyperCommand):
+    """A command whose --help and usage line name values as the contract does.
+
+    ``Usage: vplan simulate [OPTIONS] SCENE`` (``[RUNBAG ...]`` for an optional, repeated
+    argument), with ``--out DIR``, ``--noise PX``, choices as ``a|b`` and no type after a
+    flag (typer would print ``{SCENE}``, ``[RUNBAG]...``, ``<path>``, ``<bool>``).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        """Build the typer command, then rename its values."""
+        super().__init__(*args, **kwargs)
+        for param in self.params:
+            if isinstance(param, typer.core.TyperArgument | typer.core.TyperOption):
+                _tidy(self.name or "", param)
+
+    def get_help_option(self, ctx: typer.Context) -> typer.core.TyperOption | None:
+        """``--help``, a flag: no type after it."""
+        option = super().get_help_option(ctx)
+        if option is not None:
+            option.metavar = ""
+        return option
+
+    def collect_usage_pieces(self, ctx: typer.Context) -> list[str]:
+        """``[OPTIONS] NAME`` or ``[OPTIONS] [NAME ...]``."""
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if isinstance(param, typer.core.TyperArgument):
+                name = param.metavar or (param.name or "").upper()
+                repeated = param.nargs != 1
+                if param.required:
+                    pieces.append(f"{name} ..." if repeated else name)
+                else:
+                    pieces.append(f"[{name} ...]" if repeated else f"[{name}]")
+        return pieces
+
+
+class VplanGroup(typer.core.TyperGroup):
+    """The ``vplan`` group: its --help flag without a type, like every command's."""
+
+    def get_help_option(self, ctx: typer.Context) -> typer.core.TyperOption | None:
+        """``--help``, a flag: no type after it."""
+        option = super().get_help_option(ctx)
+        if option is not None:
+            option.metavar = ""
+        return option

@@ -82,7 +82,9 @@ def _run(argv: list[str] | None) -> None:
         interrupts.check()
         param = getattr(err, "param", None)
         opts = getattr(param, "opts", None) or [getattr(param, "name", None)]
-        hint = getattr(err, "param_hint", None) or opts[0]
+        if getattr(param, "param_type_name", None) == "argument":  # as --help names it
+            opts = [getattr(param, "metavar", None) or opts[0]]
+        hint = getattr(err, "param_hint", None) or opts[0] or getattr(err, "option_name", None)
         prefix = f"{hint}: " if isinstance(hint, str) else ""
         typer.echo(f"error: {prefix}{_one_line(err.format_message())}", err=True)
         sys.exit(err.exit_code)

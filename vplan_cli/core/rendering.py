@@ -221,32 +221,35 @@ def pixel_shifts(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
-def _coverage(
-    view: TagView, u0: int, v0: int, w: int, h: int, supersample: int, lens: Lens | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Area coverage and mean pattern value (premultiplied) of a tag over a pixel window.
+def _pattern_xy(
+    Hinv: np.ndarray, us: np.ndarray, vs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pattern coordinates ``x, y`` of (ideal) pixel positions, and the homogeneous ``den``."""
+    den = Hinv[2, 0] * us + Hinv[2, 1] * vs + Hinv[2, 2]
+    x = (Hinv[0, 0] * us + Hinv[0, 1] * vs + Hinv[0, 2]) / den
+    y = (Hinv[1, 0] * us + Hinv[1, 1] * vs + Hinv[1, 2]) / den
+    return x, y, den
 
-    With a ``lens`` the window's pixels are real (distorted) ones: each pixel centre is
-    undistorted exactly and its samples through the local inverse Jacobian (the lens is
-    smooth: within half a pixel the error is ~1e-4 px).
+
+def _sampled(
+    view: TagView,
+    iu: np.ndarray,
+    iv: np.ndarray,
+    centres: tuple[np.ndarray, np.ndarray],
+    Ju: np.ndarray | None,
+    supersample: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Coverage and premultiplied value of pixels (flat) by their ``s x s`` point samples.
+
+    ``iu, iv``: the pixels' integer indices (for their pattern shifts); ``centres``: their
+    (ideal) centres; ``Ju``: (M, 2, 2) the lens's inverse Jacobian there, or None.
     """
     Hinv = np.linalg.inv(view.H)
     n = view.pattern.shape[0]
     pattern = view.pattern.astype(float)
-    uu, vv = np.meshgrid(np.arange(u0, u0 + w, dtype=float), np.arange(v0, v0 + h, dtype=float))
-    Ju = None
-    if lens is not None:
-        centres = np.column_stack([uu.ravel(), vv.ravel()])
-        try:
-            ideal = lens.undistort(centres)
-        except DegenerateGeometryError as err:
-            msg = f"tag {view.id}: {err.message}"
-            raise DegenerateGeometryError(msg) from None
-        Ju = np.linalg.inv(lens.pixel_jacobian(ideal)).reshape(h, w, 2, 2)
-        uu, vv = ideal[:, 0].reshape(h, w), ideal[:, 1].reshape(h, w)
-    alpha = np.zeros((h, w))
-    value = np.zeros((h, w))
-    iu, iv = np.meshgrid(np.arange(u0, u0 + w), np.arange(v0, v0 + h))
+    uu, vv = centres
+    alpha = np.zeros(iu.shape)
+    value = np.zeros(iu.shape)
     su, sv = pixel_shifts(iu, iv)
     for du0, dv0 in sample_offsets(supersample):
         # the pattern shifted within the pixel, per pixel (see pixel_shifts)
@@ -257,9 +260,7 @@ def _coverage(
         else:
             us = uu + Ju[..., 0, 0] * du + Ju[..., 0, 1] * dv
             vs = vv + Ju[..., 1, 0] * du + Ju[..., 1, 1] * dv
-        den = Hinv[2, 0] * us + Hinv[2, 1] * vs + Hinv[2, 2]
-        x = (Hinv[0, 0] * us + Hinv[0, 1] * vs + Hinv[0, 2]) / den
-        y = (Hinv[1, 0] * us + Hinv[1, 1] * vs + Hinv[1, 2]) / den
+        x, y, _ = _pattern_xy(Hinv, us, vs)
         inside = (x >= 0) & (x < n) & (y >= 0) & (y < n)
         ix = np.clip(np.floor(x).astype(int), 0, n - 1)
         iy = np.clip(np.floor(y).astype(int), 0, n - 1)
@@ -267,6 +268,117 @@ def _coverage(
         value += np.where(inside, pattern[iy, ix], 0.0)
     count = supersample * supersample
     return alpha / count, value / count
+
+
+EMPTY, ONE_CELL, MIXED = 0, 1, 2
+"""What the samples of a pixel can see: none of the tag, one pattern cell, or more."""
+
+
+def _classify(
+    x: np.ndarray, y: np.ndarray, den: np.ndarray, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Classes of pixels from the pattern coordinates of their sample regions' 4 corners.
+
+    ``x, y, den``: (..., 4). A pixel's samples lie in the square ``[-0.5, 0.5)^2`` about its
+    centre (its image in the ideal pixels, a parallelogram, with a lens); a homography maps
+    it to the convex quadrilateral of its corners unless it crosses the line at infinity
+    (``den`` changes sign). Inside one half-open cell (convex) at all 4 corners, every
+    sample is in that cell; beyond one side of the tag at all 4, none is on the tag.
+    Returns the class and the cell (row, column) of ``ONE_CELL`` pixels.
+    """
+    one_side = np.all(den > 0, axis=-1) | np.all(den < 0, axis=-1)
+    with np.errstate(invalid="ignore"):
+        fx, fy = np.floor(x), np.floor(y)
+        same = np.all(fx == fx[..., :1], axis=-1) & np.all(fy == fy[..., :1], axis=-1)
+        cx, cy = fx[..., 0], fy[..., 0]
+        in_tag = (cx >= 0) & (cx < n) & (cy >= 0) & (cy < n)
+        off = (
+            np.all(x < 0, axis=-1)
+            | np.all(x >= n, axis=-1)
+            | np.all(y < 0, axis=-1)
+            | np.all(y >= n, axis=-1)
+        )
+    kind = np.full(x.shape[:-1], MIXED, dtype=np.int8)
+    kind[one_side & off] = EMPTY
+    kind[one_side & same & in_tag] = ONE_CELL
+    full = kind == ONE_CELL
+    row = np.where(full, cy, 0).astype(int)
+    col = np.where(full, cx, 0).astype(int)
+    return kind, row, col
+
+
+def _coverage(
+    view: TagView,
+    u0: int,
+    v0: int,
+    w: int,
+    h: int,
+    supersample: int,
+    lens: Lens | None = None,
+    wanted: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area coverage and mean pattern value (premultiplied) of a tag over a pixel window.
+
+    The mean of ``s x s`` point samples per pixel (see :func:`pixel_shifts`). Only the
+    pixels whose sample region meets more than one pattern cell (the tag's edges and its
+    cells' edges) are sampled; the others see one cell or nothing, exactly. ``wanted``
+    (h, w) bool: the pixels to compute (the others get 0: hidden behind nearer tags).
+
+    With a ``lens`` the window's pixels are real (distorted) ones: each pixel centre is
+    undistorted exactly and its samples through the local inverse Jacobian (the lens is
+    smooth: within half a pixel the error is ~1e-4 px).
+    """
+    Hinv = np.linalg.inv(view.H)
+    n = view.pattern.shape[0]
+    alpha = np.zeros((h, w))
+    value = np.zeros((h, w))
+    rows, cols = np.nonzero(np.ones((h, w), dtype=bool) if wanted is None else wanted)
+    if rows.size == 0:
+        return alpha, value
+    iu, iv = cols + u0, rows + v0
+    Ju: np.ndarray | None = None
+    if lens is None:
+        # the sample squares' corners are the pixel grid's corners: one evaluation each
+        gu, gv = np.meshgrid(
+            np.arange(u0, u0 + w + 1, dtype=float) - 0.5,
+            np.arange(v0, v0 + h + 1, dtype=float) - 0.5,
+        )
+        gx, gy, gd = _pattern_xy(Hinv, gu, gv)
+        corner = [(rows, cols), (rows, cols + 1), (rows + 1, cols), (rows + 1, cols + 1)]
+        x = np.stack([gx[c] for c in corner], axis=-1)
+        y = np.stack([gy[c] for c in corner], axis=-1)
+        den = np.stack([gd[c] for c in corner], axis=-1)
+        centres = (iu.astype(float), iv.astype(float))
+    else:
+        flat = np.column_stack([iu, iv]).astype(float)
+        try:
+            ideal = lens.undistort(flat)
+        except DegenerateGeometryError as err:
+            msg = f"tag {view.id}: {err.message}"
+            raise DegenerateGeometryError(msg) from None
+        Ju = np.linalg.inv(lens.pixel_jacobian(ideal))
+        signs = np.array([[-0.5, -0.5], [0.5, -0.5], [-0.5, 0.5], [0.5, 0.5]])
+        cu = ideal[:, :1] + signs[:, 0] * Ju[:, 0, :1] + signs[:, 1] * Ju[:, 0, 1:]
+        cv = ideal[:, 1:] + signs[:, 0] * Ju[:, 1, :1] + signs[:, 1] * Ju[:, 1, 1:]
+        x, y, den = _pattern_xy(Hinv, cu, cv)
+        centres = (ideal[:, 0], ideal[:, 1])
+    kind, cell_row, cell_col = _classify(x, y, den, n)
+    full = kind == ONE_CELL
+    alpha[rows[full], cols[full]] = 1.0
+    value[rows[full], cols[full]] = view.pattern[cell_row[full], cell_col[full]]
+    mixed = np.flatnonzero(kind == MIXED)
+    if mixed.size:
+        a, v = _sampled(
+            view,
+            iu[mixed],
+            iv[mixed],
+            (centres[0][mixed], centres[1][mixed]),
+            None if Ju is None else Ju[mixed],
+            supersample,
+        )
+        alpha[rows[mixed], cols[mixed]] = a
+        value[rows[mixed], cols[mixed]] = v
+    return alpha, value
 
 
 def real_outline(view: TagView, lens: Lens | None, per_edge: int = 32) -> np.ndarray:
@@ -299,8 +411,10 @@ def render_tags(
     if supersample < 1:
         msg = f"supersample must be >= 1, got {supersample}"
         raise InputError(msg)
-    image = np.full((height, width), float(background_grey))
-    for view in sorted(views, key=lambda v: -v.depth):  # far to near
+    # front to back: a pixel that nearer tags cover wholly is not computed again
+    light = np.ones((height, width))  # what still shows through the nearer tags
+    image = np.zeros((height, width))
+    for view in sorted(views, key=lambda v: -v.depth)[::-1]:  # near to far (ties: as before)
         outline = real_outline(view, lens)
         u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
         v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
@@ -308,10 +422,13 @@ def render_tags(
         v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
         if u1 <= u0 or v1 <= v0:
             continue
-        alpha, value = _coverage(view, u0, v0, u1 - u0, v1 - v0, supersample, lens)
-        window = image[v0:v1, u0:u1]
-        image[v0:v1, u0:u1] = window * (1.0 - alpha) + value
-    return image
+        through = light[v0:v1, u0:u1]
+        alpha, value = _coverage(
+            view, u0, v0, u1 - u0, v1 - v0, supersample, lens, wanted=through > 0
+        )
+        image[v0:v1, u0:u1] += through * value
+        light[v0:v1, u0:u1] = through * (1.0 - alpha)
+    return image + light * float(background_grey)
 
 
 def sensor_image(
