@@ -229,3 +229,37 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path: Path) -> None
     backup.write_text("old u")
     remove_stale_temporaries(lost)  # a commit killed between its renames: put it back
     assert lost.read_text() == "old u"
+
+
+def test_devices_fifos_and_process_files_are_refused(tmp_path: Path) -> None:
+    """A rename onto ``/dev/null`` or a FIFO would replace it with a file: refused first."""
+    os.mkfifo(tmp_path / "fifo")
+    cases: list[tuple[Path, str]] = [(tmp_path / "fifo", "FIFO"), (Path("/dev/null"), "device")]
+    (tmp_path / "stdout").symlink_to("/proc/self/fd/1")  # as /dev/stdout is
+    cases += [(tmp_path / "stdout", "process"), (Path("/proc/vplan.csv"), "process")]
+    for path, what in cases:
+        with Outputs() as outs:
+            outs.file(path, "--out")
+            with pytest.raises(InputError, match=what):
+                outs.check()
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["fifo", "stdout"]
+        assert (tmp_path / "fifo").is_fifo()
+        assert (tmp_path / "stdout").is_symlink()
+    assert Path("/dev/null").is_char_device()
+
+
+def test_a_symlinked_output_is_written_through_to_its_target(tmp_path: Path) -> None:
+    """As a shell's ``>`` does: the link stays a link, its target gets the new content."""
+    (tmp_path / "real.csv").write_text("old")
+    (tmp_path / "link.csv").symlink_to("real.csv")
+    (tmp_path / "dangling.csv").symlink_to("sub/new.csv")
+    with Outputs() as outs:
+        outs.file(tmp_path / "link.csv", "--out")
+        outs.file(tmp_path / "dangling.csv", "--summary")
+        outs.write_text(tmp_path / "link.csv", "new")
+        outs.write_text(tmp_path / "dangling.csv", "made")
+        outs.commit()
+    assert (tmp_path / "link.csv").is_symlink()
+    assert (tmp_path / "real.csv").read_text() == "new"
+    assert (tmp_path / "sub" / "new.csv").read_text() == "made"
+    assert not temporaries(tmp_path)

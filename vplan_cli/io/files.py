@@ -7,6 +7,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
@@ -119,6 +120,12 @@ class _Destination:
     stage_dir: Path | None = None
     backup: Path | None = None
     committed: bool = False
+    target: Path | None = None  # a symlink's target: written through the link, as a shell does
+
+    @property
+    def where(self) -> Path:
+        """The path the output is renamed onto (the link's target for a symlink)."""
+        return self.path if self.target is None else self.target
 
     @property
     def staged(self) -> Path | None:
@@ -238,6 +245,8 @@ class Outputs:
         if self._committed:
             msg = "outputs already committed"
             raise RuntimeError(msg)
+        if dest.path.is_symlink():
+            dest.target = Path(os.path.realpath(dest.path))
         self._dests.append(dest)
         if self._checked:
             self._check_one(dest, self._dests[:-1])
@@ -280,7 +289,8 @@ class Outputs:
             if _same(path, other.path):
                 msg_0 = f"is also the output {other.label()}"
                 raise UsageError(msg_0, dest.label())
-        parent = path.parent
+        _check_kind(dest)
+        parent = dest.where.parent
         while not os.path.lexists(parent) and parent != parent.parent:
             parent = parent.parent
         if not parent.is_dir():
@@ -289,19 +299,20 @@ class Outputs:
         if not os.access(parent, os.W_OK | os.X_OK):
             msg_0 = f"cannot write into {parent}: permission denied"
             raise StageError(msg_0, dest.label())
+        where = dest.where
         if dest.directory_kind is None:
-            if path.is_dir():
+            if where.is_dir():
                 msg_0 = "is a directory; give a file name"
                 raise InputError(msg_0, dest.label())
             return
-        if path.is_dir() and not path.is_symlink():
-            if any(path.iterdir()) and not (dest.own_kind and dest.own_kind(path)):
+        if where.is_dir() and not where.is_symlink():
+            if any(where.iterdir()) and not (dest.own_kind and dest.own_kind(where)):
                 msg = (
                     f"is a non-empty directory that is not a {dest.directory_kind}: not "
                     "replacing it (remove it or choose another name)"
                 )
                 raise InputError(msg, dest.label())
-        elif os.path.lexists(path):
+        elif os.path.lexists(where):
             msg_0 = f"exists and is not a {dest.directory_kind} directory"
             raise InputError(msg_0, dest.label())
 
@@ -339,9 +350,9 @@ class Outputs:
             _remove(dest.stage_dir)
         try:
             with interrupts.deferred():
-                self._make_parents(dest.path.parent)
-                remove_stale_temporaries(dest.path)
-                dest.stage_dir = _temporary(dest.path, "tmp")
+                self._make_parents(dest.where.parent)
+                remove_stale_temporaries(dest.where)
+                dest.stage_dir = _temporary(dest.where, "tmp")
                 os.mkdir(dest.stage_dir)
         except OSError as err:
             msg = f"cannot write: {err.strerror or err}"
@@ -386,10 +397,10 @@ class Outputs:
         with interrupts.deferred():
             for dest in self._dests:
                 try:
-                    if os.path.lexists(dest.path):
-                        dest.backup = _temporary(dest.path, "old")
-                        os.rename(dest.path, dest.backup)
-                    os.rename(_staged(dest), dest.path)
+                    if os.path.lexists(dest.where):
+                        dest.backup = _temporary(dest.where, "old")
+                        os.rename(dest.where, dest.backup)
+                    os.rename(_staged(dest), dest.where)
                     dest.committed = True
                 except OSError as err:
                     failed = (dest, err)
@@ -416,11 +427,11 @@ class Outputs:
     def _roll_back(self) -> None:
         for dest in reversed(self._dests):
             if dest.committed:
-                _remove(dest.path)  # the new output this run wrote
+                _remove(dest.where)  # the new output this run wrote
                 dest.committed = False
             if dest.backup is not None and os.path.lexists(dest.backup):
                 with suppress(OSError):
-                    os.rename(dest.backup, dest.path)
+                    os.rename(dest.backup, dest.where)
                 dest.backup = None
 
     def abort(self) -> None:
@@ -448,6 +459,56 @@ class Outputs:
         tb: TracebackType | None,
     ) -> None:
         self.abort()
+
+
+_SPECIAL = (
+    (stat.S_ISCHR, "character device"),
+    (stat.S_ISBLK, "block device"),
+    (stat.S_ISFIFO, "FIFO (named pipe)"),
+    (stat.S_ISSOCK, "socket"),
+)
+
+
+_VIRTUAL = (Path("/proc"), Path("/sys"))
+"""Kernel file systems: /dev/stdout links to /proc/self/fd/1, whose target a rename replaces."""
+
+
+def _link_chain(path: Path, hops: int = 40) -> list[Path]:
+    """``path`` (absolute) and every path its symlinks lead through."""
+    chain = [Path(os.path.abspath(path))]
+    for _ in range(hops):
+        try:
+            target = os.readlink(chain[-1])
+        except OSError:
+            break
+        chain.append(Path(os.path.abspath(os.path.join(chain[-1].parent, target))))
+    return chain
+
+
+def _check_kind(dest: _Destination) -> None:
+    """Refuse a destination that is (or links to) a device, a FIFO or a socket.
+
+    Raises:
+        InputError: naming what it is (outputs are renamed into place: renaming onto
+            ``/dev/null`` would replace the device with a file).
+    """
+    if any(hop.is_relative_to(p) for hop in _link_chain(dest.path) for p in _VIRTUAL):
+        msg = (
+            "is a process's file or a kernel file (/proc, /sys, /dev/stdout): vplan writes "
+            "regular files; give a file name"
+        )
+        raise InputError(msg, dest.label())
+    try:
+        mode = os.stat(dest.path).st_mode  # through links; a dangling link is created
+    except OSError:
+        return
+    for test, kind in _SPECIAL:
+        if test(mode):
+            msg = (
+                f"is a {kind}, not a regular file: vplan writes each output to a temporary "
+                "and renames it into place; give a file name"
+            )
+            raise InputError(msg, dest.label())
 
 
 def _temporary(dest: Path, kind: str) -> Path:
