@@ -22,6 +22,7 @@ any case. It prints a table of counts per category and every failure with its co
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import os
@@ -89,6 +90,7 @@ def snapshot(root: Path) -> dict[str, str]:
 def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
     where = work / f"{index:04d}-{case.category}"
     if where.exists():
+        subprocess.run(["chattr", "-R", "-i", str(where)], check=False, capture_output=True)
         shutil.rmtree(where)
     where.mkdir(parents=True)
     for name, src in case.files.items():
@@ -127,6 +129,14 @@ def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
     code = proc.returncode
     after = snapshot(where)
     problems = judge(case, code, err, before, after)
+    for place in PLACES.values():
+        left = [p.name for p in Path(place).iterdir() if ".vplan-" in p.name]
+        if left:
+            problems.append(f"temporaries left in {place}: {left[:3]}")
+    subprocess.run(["chattr", "-R", "-i", str(where)], check=False, capture_output=True)
+    (where / "result.json").write_text(json.dumps(
+        {"name": case.name, "argv": case.argv, "code": code, "stderr": err[-2000:],
+         "problems": problems}))
     return Outcome(case, code, err, problems, seconds)
 
 
@@ -155,6 +165,9 @@ def judge(
         problems.append(f"exit {code}, expected one of {case.ok_codes}")
     if code == 0 and case.expect_fail:
         problems.append("exit 0 on a case that must fail")
+    mine = [k for k in before if Path(k).name == "notes.txt" and after.get(k) != before[k]]
+    if mine:
+        problems.append(f"the user's own file was removed or changed: {mine}")
     failed = code not in (0, 3)
     if failed and not interrupted:
         if len(lines) != 1 or not lines[0].startswith("error: "):
@@ -576,6 +589,46 @@ def field_cases(base: Path, per_kind: int | None = None, seed: int = 1) -> Itera
 # ---- outputs
 
 
+TREE_OUTPUTS = ("r.mcap", "b.bag")
+"""Outputs that replace a whole path (a bag); the others are directories written into."""
+
+PLACES: dict[str, str] = {}
+"""Unwritable places made by ``mount_places`` (root): a read-only and a full file system."""
+
+_COUNTER = [0]
+
+
+def index_name(out: str) -> str:
+    _COUNTER[0] += 1
+    return f"{_COUNTER[0]}-{Path(out).name}"
+
+
+def mount_places(work: Path) -> None:
+    """A read-only tmpfs and an almost full one (4 KB free), when mounting is allowed."""
+    for name, opts in (("ro", "ro,size=1m"), ("full", "size=256k")):
+        place = work / f"mnt-{name}"
+        place.mkdir(parents=True, exist_ok=True)
+        if subprocess.run(["mountpoint", "-q", str(place)], check=False).returncode != 0:
+            done = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(place)],
+                                  check=False, capture_output=True)
+            if done.returncode != 0:
+                continue
+        PLACES[name] = str(place)
+    if "full" in PLACES:
+        filler = Path(PLACES["full"]) / "filler"
+        with filler.open("wb") as f:
+            with contextlib.suppress(OSError):
+                while True:
+                    f.write(b"x" * 4096)
+        # leave a little room, so that small writes pass and large ones fail mid-way
+        os.truncate(filler, max(filler.stat().st_size - 4096, 0))
+
+
+def unmount_places() -> None:
+    for place in PLACES.values():
+        subprocess.run(["umount", place], check=False, capture_output=True)
+
+
 def output_cases(base: Path) -> Iterator[Case]:
     for cmd in commands():
         ins = list(cmd.files)
@@ -605,9 +658,35 @@ def output_cases(base: Path) -> Iterator[Case]:
             yield Case("output", f"{cmd.name}: {out} unwritable (/proc)",
                        replace(cmd.argv, "/proc/vplan_nowhere/" + Path(out).name), dict(cmd.files),
                        None, (), expect_fail=True)
-            yield Case("output", f"{cmd.name}: {out} unwritable (/sys)",
-                       replace(cmd.argv, "/sys/" + Path(out).name), dict(cmd.files),
-                       None, (), expect_fail=True)
+            yield Case("output", f"{cmd.name}: {out} = /dev/stdout",
+                       replace(cmd.argv, "/dev/stdout"), dict(cmd.files), None, (), expect_fail=True)
+            if PLACES.get("ro"):
+                yield Case("output", f"{cmd.name}: {out} on a read-only file system",
+                           replace(cmd.argv, f"{PLACES['ro']}/{Path(out).name}"), dict(cmd.files),
+                           None, (), expect_fail=True)
+            if PLACES.get("full"):
+                yield Case("output", f"{cmd.name}: {out} on a full file system",
+                           replace(cmd.argv, f"{PLACES['full']}/{index_name(out)}"), dict(cmd.files),
+                           None, ())
+
+            def immutable(where: Path) -> None:
+                (where / "locked").mkdir()
+                subprocess.run(["chattr", "+i", str(where / "locked")], check=False)
+
+            yield Case("output", f"{cmd.name}: {out} in an immutable directory",
+                       replace(cmd.argv, "locked/" + Path(out).name), dict(cmd.files),
+                       immutable, (), expect_fail=True)
+
+            def old_in_immutable(where: Path, out: str = out) -> None:
+                (where / "locked").mkdir()
+                p = where / "locked" / Path(out).name
+                if "." in p.name and not p.name.endswith((".mcap", ".bag")):
+                    p.write_text("earlier output\n")
+                subprocess.run(["chattr", "+i", str(where / "locked")], check=False)
+
+            yield Case("output", f"{cmd.name}: {out} replacing a file in an immutable directory",
+                       replace(cmd.argv, "locked/" + Path(out).name), dict(cmd.files),
+                       old_in_immutable, (), expect_fail=True)
 
             def parent_file(where: Path) -> None:
                 (where / "afile").write_text("keep me\n")
@@ -620,7 +699,7 @@ def output_cases(base: Path) -> Iterator[Case]:
                 (where / out / "notes.txt").write_text("mine\n")
 
             yield Case("output", f"{cmd.name}: {out} non-empty foreign dir", cmd.argv, dict(cmd.files),
-                       nonempty, (), expect_fail=True)
+                       nonempty, cmd.outputs, expect_fail=out in TREE_OUTPUTS)
 
             def fifo(where: Path, out: str = out) -> None:
                 os.mkfifo(where / out)
@@ -754,14 +833,20 @@ def main() -> int:
     args = parser.parse_args()
     base = args.work / "base"
     build_base(base)
+    mount_places(args.work)
     cases: list[Case] = []
     for name in args.only or sorted(CATEGORIES):
         gen = CATEGORIES[name]
         found = list(gen(base, args.per_kind) if name == "field" else gen(base))
         cases += [c for c in found if args.match in c.name]
     runs = args.work / "runs"
-    with ThreadPoolExecutor(args.jobs) as pool:
-        outcomes = list(pool.map(lambda ic: run_case(ic[1], base, runs, ic[0]), enumerate(cases)))
+    try:
+        with ThreadPoolExecutor(args.jobs) as pool:
+            outcomes = list(
+                pool.map(lambda ic: run_case(ic[1], base, runs, ic[0]), enumerate(cases))
+            )
+    finally:
+        unmount_places()
     tried: Counter[str] = Counter()
     failed: Counter[str] = Counter()
     for o in outcomes:

@@ -13,10 +13,11 @@ import typer
 from vplan_cli.cli.capture_cmd import BagStorageChoice
 from vplan_cli.core.lens import DistortionTerms
 from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
-from vplan_cli.errors import DegenerateGeometryError, InputError, UsageError, about
+from vplan_cli.errors import DegenerateGeometryError, InputError, StageError, UsageError, about
 
 if TYPE_CHECKING:
     from vplan_cli.io.features import Features
+    from vplan_cli.io.scene import Scene
 
 CenterChoice = Center
 """``--center`` values (see README: why centroid is the default)."""
@@ -46,6 +47,60 @@ def _busy(text: str) -> Iterator[None]:
         yield
 
 
+DEFAULT_HOLD_S = 1.2
+DEFAULT_MOVE_S = 1.0
+MAX_FPS = 1000.0
+"""--fps bound, Hz (a fast machine-vision camera)."""
+MAX_SEGMENT_S = 3600.0
+"""--hold and --move bound, s."""
+MAX_RECORDING_FRAMES = 1_000_000
+
+
+def _check_recording(
+    scene: Scene, fps: float, hold: float, move: float, bag: Path | None
+) -> None:
+    """Bound the continuous recording's numbers, and its size by the free disk space.
+
+    Raises:
+        UsageError: a number out of its bound (naming the flag and the bound).
+        StageError: the bag would not fit on its file system.
+    """
+    import math
+    import shutil
+
+    for value, flag, top in ((fps, "--fps", MAX_FPS), (hold, "--hold", MAX_SEGMENT_S),
+                             (move, "--move", MAX_SEGMENT_S)):
+        if not (math.isfinite(value) and 0 < value <= top):
+            msg = f"must be in (0, {top:g}], got {value:g}"
+            raise UsageError(msg, flag)
+    cam = scene.camera
+    if cam.width is None or cam.height is None or bag is None:
+        return  # refused later, with the reason
+    roles = 5 if scene.learning.rotation2 is not None else 4
+    frames = math.floor(fps * (roles * hold + (roles - 1) * move)) + 1
+    if frames > MAX_RECORDING_FRAMES:
+        msg = (
+            f"the recording would have {frames} frames (at most {MAX_RECORDING_FRAMES}): "
+            "lower --fps, --hold or --move"
+        )
+        raise UsageError(msg, "--fps")
+    need = frames * cam.width * cam.height  # mono8 Image messages
+    place = Path(bag).absolute().parent
+    while not place.exists() and place != place.parent:
+        place = place.parent
+    try:
+        free = shutil.disk_usage(place).free
+    except OSError:
+        return
+    if need > free:
+        msg = (
+            f"the recording needs about {need / 1e9:.3g} GB ({frames} frames of "
+            f"{cam.width}x{cam.height}), {free / 1e9:.3g} GB are free there: lower --fps, "
+            "--hold or --move"
+        )
+        raise StageError(msg, "--bag")
+
+
 def simulate(
     scene: Annotated[Path, typer.Argument(metavar="SCENE", help="Scene file (JSON).")],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
@@ -71,11 +126,15 @@ def simulate(
         ),
     ] = None,
     hold: Annotated[
-        float, typer.Option("--hold", help="With --fps: hold at each learning pose, s.")
-    ] = 1.2,
+        float | None,
+        typer.Option("--hold", help="With --fps: hold at each learning pose, s (default 1.2)."),
+    ] = None,
     move: Annotated[
-        float, typer.Option("--move", help="With --fps: smooth motion between poses, s.")
-    ] = 1.0,
+        float | None,
+        typer.Option(
+            "--move", help="With --fps: smooth motion between poses, s (default 1.0)."
+        ),
+    ] = None,
     omit_lens: Annotated[
         bool,
         typer.Option(
@@ -121,6 +180,14 @@ def simulate(
     if fps is not None and bag is None:
         msg_0 = "needs --bag"
         raise UsageError(msg_0, "--fps")
+    for given, flag in ((hold, "--hold"), (move, "--move")):
+        if given is not None and fps is None:
+            msg_0 = "needs --fps (a continuous recording)"
+            raise UsageError(msg_0, flag)
+    hold = DEFAULT_HOLD_S if hold is None else hold
+    move = DEFAULT_MOVE_S if move is None else move
+    if fps is not None:
+        _check_recording(scn, fps, hold, move, bag)
     recording = None if fps is None else (scn, fps, hold, move, seed)
     with Outputs(inputs=[scene]) as outs:
         target = outs.file(out / "features.json", "--out")
@@ -180,6 +247,7 @@ def reconstruct(
     from vplan_cli.core.memory import check_memory
     from vplan_cli.core.numerics import checked
     from vplan_cli.io.features import Features
+    from vplan_cli.io.scene import Scene
     from vplan_cli.io.files import Outputs, read_model, write_model
     from vplan_cli.pipeline import reconstruct as run
 

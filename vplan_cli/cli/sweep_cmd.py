@@ -62,6 +62,7 @@ def sweep(
     if spec.resolve() == out.resolve():
         msg = "must not be the spec file"
         raise UsageError(msg, "--out")
+    _quiet_resource_tracker()
     with _progress_bar() as progress:
         fmt: PlotFormat | None = plot_format.value if plots else None
         result = run_sweep(spec, out, scheduler, workers, progress, fmt, dpi)
@@ -77,6 +78,22 @@ def sweep(
     if os.environ.get("VPLAN_SWEEP_TIMING"):
         phases = ", ".join(f"{k} {v:.2f}" for k, v in result.phases.items())
         typer.echo(f"phases (s): {phases}", err=True)
+
+
+TRACKER_WARNINGS = "ignore::UserWarning:multiprocessing.resource_tracker"
+"""The resource tracker outlives an interrupted sweep and warns of the workers' semaphores."""
+
+
+def _quiet_resource_tracker() -> None:
+    """Keep multiprocessing's resource tracker (a process of its own) off stderr.
+
+    After SIGINT/SIGTERM the sweep leaves at once (``error: interrupted``); the tracker then
+    reports the local cluster's "leaked semaphore objects" (it removes them itself), which
+    would be more lines than the contract's one. It reads ``PYTHONWARNINGS`` when it starts.
+    """
+    known = os.environ.get("PYTHONWARNINGS", "")
+    if TRACKER_WARNINGS not in known:
+        os.environ["PYTHONWARNINGS"] = f"{known},{TRACKER_WARNINGS}" if known else TRACKER_WARNINGS
 
 
 @contextmanager

@@ -289,6 +289,13 @@ class Outputs:
             if _same(path, other.path):
                 msg_0 = f"is also the output {other.label()}"
                 raise UsageError(msg_0, dest.label())
+            for inner, outer in ((dest, other), (other, dest)):
+                if outer.directory_kind is not None and _inside(inner.path, outer.path):
+                    msg_0 = (
+                        f"{inner.label()} would lie inside the {outer.directory_kind} "
+                        f"{outer.label()}; give them separate places"
+                    )
+                    raise UsageError(msg_0, dest.label())
         _check_kind(dest)
         parent = dest.where.parent
         while not os.path.lexists(parent) and parent != parent.parent:

@@ -10,7 +10,7 @@ import numpy as np
 from pydantic import Field, FiniteFloat
 
 from vplan_cli.core.visibility import ImageRectangle, KeptInViewPlan, Visibility
-from vplan_cli.io.common import Model, Vec2, Vec3
+from vplan_cli.io.common import SENSOR_BOUND, Model, Vec2, Vec3
 from vplan_cli.io.features import ImageSize
 from vplan_cli.io.params import Params
 
@@ -152,6 +152,9 @@ def parse_image_size(text: str) -> tuple[int, int]:
     w, h = (int(p) for p in parts)
     if w <= 1 or h <= 1:
         msg = f"width and height must be > 1 px, got {text!r}"
+        raise ValueError(msg)
+    if max(w, h) > SENSOR_BOUND:
+        msg = f"width and height must be <= {SENSOR_BOUND} px (a sensor's size), got {text!r}"
         raise ValueError(msg)
     return w, h
 
