@@ -166,10 +166,12 @@ def test_help_gives_the_contract_names_of_values(
 ) -> None:
     """The names of docs/contract.md's command table: ``--out DIR``, ``--noise PX``, ..."""
     simulate = _help("simulate", capsys=capsys, monkeypatch=monkeypatch)
-    assert re.search(r"--out +DIR ", simulate) and re.search(r"--noise +PX ", simulate)
+    assert re.search(r"--out +DIR ", simulate)
+    assert re.search(r"--noise +PX ", simulate)
     assert re.search(r"--omit-lens +Leave", simulate)  # a flag: no type
     plan = _help("plan", capsys=capsys, monkeypatch=monkeypatch)
-    assert re.search(r"--out +TRAJ\.csv ", plan) and re.search(r"--keep-in-view +WxH\|auto ", plan)
+    assert re.search(r"--out +TRAJ\.csv ", plan)
+    assert re.search(r"--keep-in-view +WxH\|auto ", plan)
     recon = _help("reconstruct", capsys=capsys, monkeypatch=monkeypatch)
     assert re.search(r"--center +centroid\|origin\|paper ", recon)
 

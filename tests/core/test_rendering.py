@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from vplan_cli.core.geometry import project, transform
+from vplan_cli.core.lens import Lens
 from vplan_cli.core.rendering import (
     TagModel,
     TagView,
@@ -25,7 +26,6 @@ from vplan_cli.core.rendering import (
     tag_views,
     visibility_problems,
 )
-from vplan_cli.core.lens import Lens
 from vplan_cli.errors import DegenerateGeometryError, InputError
 
 SKEWED_K = np.array([[800.0, 100.0, 200.0], [0.0, 760.0, 180.0], [0.0, 0.0, 1.0]])

@@ -124,7 +124,7 @@ def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
     except subprocess.TimeoutExpired:
         proc.kill()
         _out, err = proc.communicate()
-        return Outcome(case, -999, err, ["hang: killed after %.0f s" % TIMEOUT_S], TIMEOUT_S)
+        return Outcome(case, -999, err, [f"hang: killed after {TIMEOUT_S:.0f} s"], TIMEOUT_S)
     seconds = time.monotonic() - t0
     code = proc.returncode
     after = snapshot(where)
@@ -134,9 +134,17 @@ def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
         if left:
             problems.append(f"temporaries left in {place}: {left[:3]}")
     subprocess.run(["chattr", "-R", "-i", str(where)], check=False, capture_output=True)
-    (where / "result.json").write_text(json.dumps(
-        {"name": case.name, "argv": case.argv, "code": code, "stderr": err[-2000:],
-         "problems": problems}))
+    (where / "result.json").write_text(
+        json.dumps(
+            {
+                "name": case.name,
+                "argv": case.argv,
+                "code": code,
+                "stderr": err[-2000:],
+                "problems": problems,
+            }
+        )
+    )
     return Outcome(case, code, err, problems, seconds)
 
 
@@ -169,9 +177,8 @@ def judge(
     if mine:
         problems.append(f"the user's own file was removed or changed: {mine}")
     failed = code not in (0, 3)
-    if failed and not interrupted:
-        if len(lines) != 1 or not lines[0].startswith("error: "):
-            problems.append(f"stderr is not one 'error: ' line: {lines[:3]}")
+    if failed and not interrupted and (len(lines) != 1 or not lines[0].startswith("error: ")):
+        problems.append(f"stderr is not one 'error: ' line: {lines[:3]}")
     if failed:
         changed = [k for k in set(before) | set(after) if before.get(k) != after.get(k)]
         changed = [k for k in changed if ".vplan-" not in k]
@@ -270,9 +277,22 @@ def commands() -> list[Command]:
         ),
         Command(
             "capture",
-            ["capture", "cam.bag", "--topic", "/camera/image_raw", "--frame", "initial=0",
-             "--frame", "translated=1", "--frame", "rotated=2", "--frame", "desired=3",
-             "--out", "cap"],
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/image_raw",
+                "--frame",
+                "initial=0",
+                "--frame",
+                "translated=1",
+                "--frame",
+                "rotated=2",
+                "--frame",
+                "desired=3",
+                "--out",
+                "cap",
+            ],
             {"cam.bag": "cam.bag"},
             ("cap",),
             {"cam.bag": "bag"},
@@ -281,8 +301,16 @@ def commands() -> list[Command]:
         ),
         Command(
             "capture-still",
-            ["capture", "cam.bag", "--topic", "/camera/image_raw", "--still",
-             "initial,translated", "--out", "cap"],
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/image_raw",
+                "--still",
+                "initial,translated",
+                "--out",
+                "cap",
+            ],
             {"cam.bag": "cam.bag"},
             ("cap",),
             {},
@@ -327,8 +355,18 @@ def commands() -> list[Command]:
         ),
         Command(
             "plan-refined",
-            ["plan", "params.json", "--points", "20", "--out", "t.csv", "--keep-in-view",
-             "auto", "--margin", "5"],
+            [
+                "plan",
+                "params.json",
+                "--points",
+                "20",
+                "--out",
+                "t.csv",
+                "--keep-in-view",
+                "auto",
+                "--margin",
+                "5",
+            ],
             {"params.json": "params_refined.json"},
             ("t.csv", "t.plan.json"),
             {"params.json": "params_refined"},
@@ -337,25 +375,54 @@ def commands() -> list[Command]:
         ),
         Command(
             "servo",
-            ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap", "--summary",
-             "s.json"],
+            [
+                "servo",
+                "traj.csv",
+                "--scene",
+                "scene.json",
+                "--out",
+                "r.mcap",
+                "--summary",
+                "s.json",
+            ],
             {"traj.csv": "traj.csv", "scene.json": "scene.json"},
             ("r.mcap", "s.json"),
             {"traj.csv": "traj", "scene.json": "scene"},
-            ["--gain", "--step", "--threshold", "--final-threshold", "--max-iterations",
-             "--damping", "--max-joint-step", "--stall-window", "--stall-ratio",
-             "--start-tolerance"],
+            [
+                "--gain",
+                "--step",
+                "--threshold",
+                "--final-threshold",
+                "--max-iterations",
+                "--damping",
+                "--max-joint-step",
+                "--stall-window",
+                "--stall-ratio",
+                "--start-tolerance",
+            ],
             4.0,
         ),
         Command(
             "servo-estimated",
-            ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.bag", "--jacobian",
-             "estimated"],
+            [
+                "servo",
+                "traj.csv",
+                "--scene",
+                "scene.json",
+                "--out",
+                "r.bag",
+                "--jacobian",
+                "estimated",
+            ],
             {"traj.csv": "traj.csv", "scene.json": "scene.json"},
             ("r.bag",),
             {},
-            ["--intrinsics-error", "--camera-rotation-error", "--camera-translation-error",
-             "--depth-error"],
+            [
+                "--intrinsics-error",
+                "--camera-rotation-error",
+                "--camera-translation-error",
+                "--depth-error",
+            ],
             4.0,
         ),
         Command(
@@ -414,7 +481,9 @@ def file_cases(base: Path) -> Iterator[Case]:
             variants: dict[str, Callable[[Path], None]] = {
                 "empty": _writer(rel, b""),
                 "truncated": _writer(rel, blob[: len(blob) // 2]),
-                "garbage": _writer(rel, bytes(random.Random(7).randrange(256) for _ in range(4096))),
+                "garbage": _writer(
+                    rel, bytes(random.Random(7).randrange(256) for _ in range(4096))
+                ),
                 "null": _writer(rel, b"null"),
                 "list": _writer(rel, b"[]"),
                 "bom": _writer(rel, b"\xef\xbb\xbf" + blob),
@@ -505,12 +574,42 @@ def field_cases(base: Path, per_kind: int | None = None, seed: int = 1) -> Itera
     rng = random.Random(seed)
     targets = [
         ("scene", "scene.json", ["simulate", "scene.json", "--out", "out"], ("out",)),
-        ("features", "features.json", ["reconstruct", "features.json", "--out", "p.json"], ("p.json",)),
-        ("params", "params.json", ["plan", "params.json", "--points", "5", "--out", "t.csv"], ("t.csv",)),
-        ("params_refined", "params_refined.json", ["plan", "params.json", "--points", "5", "--out", "t.csv"], ("t.csv",)),
-        ("capture", "sim/capture.json", ["extract", "sim/capture.json", "--out", "f.json"], ("f.json",)),
-        ("spec", "spec.json", ["sweep", "spec.json", "--out", "sw", "--workers", "1", "--no-plots"], ("sw",)),
-        ("servo-scene", "scene.json", ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap"], ("r.mcap",)),
+        (
+            "features",
+            "features.json",
+            ["reconstruct", "features.json", "--out", "p.json"],
+            ("p.json",),
+        ),
+        (
+            "params",
+            "params.json",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv"],
+            ("t.csv",),
+        ),
+        (
+            "params_refined",
+            "params_refined.json",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv"],
+            ("t.csv",),
+        ),
+        (
+            "capture",
+            "sim/capture.json",
+            ["extract", "sim/capture.json", "--out", "f.json"],
+            ("f.json",),
+        ),
+        (
+            "spec",
+            "spec.json",
+            ["sweep", "spec.json", "--out", "sw", "--workers", "1", "--no-plots"],
+            ("sw",),
+        ),
+        (
+            "servo-scene",
+            "scene.json",
+            ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap"],
+            ("r.mcap",),
+        ),
     ]
     for kind, rel, argv, outputs in targets:
         src = base / (rel if kind not in ("params_refined",) else "params_refined.json")
@@ -551,39 +650,71 @@ def field_cases(base: Path, per_kind: int | None = None, seed: int = 1) -> Itera
     for role in same["images"]:
         if role != "initial":
             same["images"][role] = same["images"]["initial"]
-    for name, doc in [("duplicate ids", dup), ("mismatched ids", mism), ("missing id", fewer),
-                      ("identical images", same)]:
-        yield Case("field", f"features: {name}", ["reconstruct", "features.json", "--out", "p.json"],
-                   {"features.json": "features.json"}, _writer("features.json", json.dumps(doc).encode()),
-                   ("p.json",), expect_fail=name != "missing id")
+    for name, doc in [
+        ("duplicate ids", dup),
+        ("mismatched ids", mism),
+        ("missing id", fewer),
+        ("identical images", same),
+    ]:
+        yield Case(
+            "field",
+            f"features: {name}",
+            ["reconstruct", "features.json", "--out", "p.json"],
+            {"features.json": "features.json"},
+            _writer("features.json", json.dumps(doc).encode()),
+            ("p.json",),
+            expect_fail=name != "missing id",
+        )
     # trajectory CSV
     traj = (base / "traj.csv").read_text().splitlines()
     header, rows = traj[0], traj[1:]
     variants = {
-        "cut last step": "\n".join([header] + rows[:-8]),
-        "step 0 only": "\n".join([header] + rows[:8]),
-        "nan cell": "\n".join([header, rows[0].replace(rows[0].split(",")[3], "nan", 1)] + rows[1:]),
-        "inf cell": "\n".join([header, rows[0].replace(rows[0].split(",")[3], "inf", 1)] + rows[1:]),
-        "huge cell": "\n".join([header, rows[0].replace(rows[0].split(",")[3], "1e300", 1)] + rows[1:]),
-        "text cell": "\n".join([header, rows[0].replace(rows[0].split(",")[3], "abc", 1)] + rows[1:]),
-        "duplicate row": "\n".join([header, rows[0]] + rows),
-        "missing column": "\n".join([",".join(header.split(",")[:4])] + [",".join(r.split(",")[:4]) for r in rows]),
+        "cut last step": "\n".join([header, *rows[:-8]]),
+        "step 0 only": "\n".join([header, *rows[:8]]),
+        "nan cell": "\n".join(
+            [header, rows[0].replace(rows[0].split(",")[3], "nan", 1), *rows[1:]]
+        ),
+        "inf cell": "\n".join(
+            [header, rows[0].replace(rows[0].split(",")[3], "inf", 1), *rows[1:]]
+        ),
+        "huge cell": "\n".join(
+            [header, rows[0].replace(rows[0].split(",")[3], "1e300", 1), *rows[1:]]
+        ),
+        "text cell": "\n".join(
+            [header, rows[0].replace(rows[0].split(",")[3], "abc", 1), *rows[1:]]
+        ),
+        "duplicate row": "\n".join([header, rows[0], *rows]),
+        "missing column": "\n".join(
+            [",".join(header.split(",")[:4])] + [",".join(r.split(",")[:4]) for r in rows]
+        ),
         "header only": header,
         "bom": "\ufeff" + "\n".join(traj),
         "crlf": "\r\n".join(traj),
         "semicolons": "\n".join(x.replace(",", ";") for x in traj),
-        "short row": "\n".join([header, rows[0].rsplit(",", 1)[0]] + rows[1:]),
-        "extra id": "\n".join(traj + [rows[-1].replace(rows[-1].split(",")[2], "77", 1)]),
-        "negative step": "\n".join([header, "-1" + rows[0][1:]] + rows[1:]),
-        "unsorted": "\n".join([header] + rows[::-1]),
+        "short row": "\n".join([header, rows[0].rsplit(",", 1)[0], *rows[1:]]),
+        "extra id": "\n".join([*traj, rows[-1].replace(rows[-1].split(",")[2], "77", 1)]),
+        "negative step": "\n".join([header, "-1" + rows[0][1:], *rows[1:]]),
+        "unsorted": "\n".join([header, *rows[::-1]]),
     }
     for name, text in variants.items():
-        yield Case("field", f"traj: {name}", ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap"],
-                   {"traj.csv": "traj.csv", "scene.json": "scene.json"}, _writer("traj.csv", text.encode()),
-                   ("r.mcap",), expect_fail=name not in ("crlf", "unsorted", "bom"))
-        yield Case("field", f"traj(figures): {name}", ["figures", "-t", "traj.csv", "--out", "figs"],
-                   {"traj.csv": "traj.csv"}, _writer("traj.csv", text.encode()),
-                   ("figs",), expect_fail=name not in ("crlf", "unsorted", "bom", "step 0 only", "cut last step"))
+        yield Case(
+            "field",
+            f"traj: {name}",
+            ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap"],
+            {"traj.csv": "traj.csv", "scene.json": "scene.json"},
+            _writer("traj.csv", text.encode()),
+            ("r.mcap",),
+            expect_fail=name not in ("crlf", "unsorted", "bom"),
+        )
+        yield Case(
+            "field",
+            f"traj(figures): {name}",
+            ["figures", "-t", "traj.csv", "--out", "figs"],
+            {"traj.csv": "traj.csv"},
+            _writer("traj.csv", text.encode()),
+            ("figs",),
+            expect_fail=name not in ("crlf", "unsorted", "bom", "step 0 only", "cut last step"),
+        )
 
 
 # ---- outputs
@@ -609,17 +740,19 @@ def mount_places(work: Path) -> None:
         place = work / f"mnt-{name}"
         place.mkdir(parents=True, exist_ok=True)
         if subprocess.run(["mountpoint", "-q", str(place)], check=False).returncode != 0:
-            done = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(place)],
-                                  check=False, capture_output=True)
+            done = subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(place)],
+                check=False,
+                capture_output=True,
+            )
             if done.returncode != 0:
                 continue
         PLACES[name] = str(place)
     if "full" in PLACES:
         filler = Path(PLACES["full"]) / "filler"
-        with filler.open("wb") as f:
-            with contextlib.suppress(OSError):
-                while True:
-                    f.write(b"x" * 4096)
+        with filler.open("wb") as f, contextlib.suppress(OSError):
+            while True:
+                f.write(b"x" * 4096)
         # leave a little room, so that small writes pass and large ones fail mid-way
         os.truncate(filler, max(filler.stat().st_size - 4096, 0))
 
@@ -631,16 +764,28 @@ def unmount_places() -> None:
 
 def output_cases(base: Path) -> Iterator[Case]:
     for cmd in commands():
-        ins = list(cmd.files)
-        outs = [cmd.argv[i + 1] for i, a in enumerate(cmd.argv) if a in ("--out", "--bag", "--summary")]
+        list(cmd.files)
+        outs = [
+            cmd.argv[i + 1] for i, a in enumerate(cmd.argv) if a in ("--out", "--bag", "--summary")
+        ]
         for out in outs:
+
             def replace(argv: list[str], new: str, out: str = out) -> list[str]:
                 return [new if a == out else a for a in argv]
 
-            first_in = next((a for a in cmd.argv if a in cmd.files or a.split("/")[0] in cmd.files), None)
+            first_in = next(
+                (a for a in cmd.argv if a in cmd.files or a.split("/")[0] in cmd.files), None
+            )
             if first_in is not None:
-                yield Case("output", f"{cmd.name}: {out} = input {first_in}", replace(cmd.argv, first_in),
-                           dict(cmd.files), None, (), expect_fail=True)
+                yield Case(
+                    "output",
+                    f"{cmd.name}: {out} = input {first_in}",
+                    replace(cmd.argv, first_in),
+                    dict(cmd.files),
+                    None,
+                    (),
+                    expect_fail=True,
+                )
 
                 def mklink(where: Path, first_in: str = first_in) -> None:
                     (where / "alias").symlink_to(where / first_in)
@@ -651,31 +796,75 @@ def output_cases(base: Path) -> Iterator[Case]:
                     else:
                         (where / "alias").symlink_to(where / first_in)
 
-                yield Case("output", f"{cmd.name}: {out} = symlink to input", replace(cmd.argv, "alias"),
-                           dict(cmd.files), mklink, (), expect_fail=True)
-                yield Case("output", f"{cmd.name}: {out} = hard link to input", replace(cmd.argv, "alias"),
-                           dict(cmd.files), mkhard, (), expect_fail=True)
-            yield Case("output", f"{cmd.name}: {out} unwritable (/proc)",
-                       replace(cmd.argv, "/proc/vplan_nowhere/" + Path(out).name), dict(cmd.files),
-                       None, (), expect_fail=True)
-            yield Case("output", f"{cmd.name}: {out} = /dev/stdout",
-                       replace(cmd.argv, "/dev/stdout"), dict(cmd.files), None, (), expect_fail=True)
+                yield Case(
+                    "output",
+                    f"{cmd.name}: {out} = symlink to input",
+                    replace(cmd.argv, "alias"),
+                    dict(cmd.files),
+                    mklink,
+                    (),
+                    expect_fail=True,
+                )
+                yield Case(
+                    "output",
+                    f"{cmd.name}: {out} = hard link to input",
+                    replace(cmd.argv, "alias"),
+                    dict(cmd.files),
+                    mkhard,
+                    (),
+                    expect_fail=True,
+                )
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} unwritable (/proc)",
+                replace(cmd.argv, "/proc/vplan_nowhere/" + Path(out).name),
+                dict(cmd.files),
+                None,
+                (),
+                expect_fail=True,
+            )
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} = /dev/stdout",
+                replace(cmd.argv, "/dev/stdout"),
+                dict(cmd.files),
+                None,
+                (),
+                expect_fail=True,
+            )
             if PLACES.get("ro"):
-                yield Case("output", f"{cmd.name}: {out} on a read-only file system",
-                           replace(cmd.argv, f"{PLACES['ro']}/{Path(out).name}"), dict(cmd.files),
-                           None, (), expect_fail=True)
+                yield Case(
+                    "output",
+                    f"{cmd.name}: {out} on a read-only file system",
+                    replace(cmd.argv, f"{PLACES['ro']}/{Path(out).name}"),
+                    dict(cmd.files),
+                    None,
+                    (),
+                    expect_fail=True,
+                )
             if PLACES.get("full"):
-                yield Case("output", f"{cmd.name}: {out} on a full file system",
-                           replace(cmd.argv, f"{PLACES['full']}/{index_name(out)}"), dict(cmd.files),
-                           None, ())
+                yield Case(
+                    "output",
+                    f"{cmd.name}: {out} on a full file system",
+                    replace(cmd.argv, f"{PLACES['full']}/{index_name(out)}"),
+                    dict(cmd.files),
+                    None,
+                    (),
+                )
 
             def immutable(where: Path) -> None:
                 (where / "locked").mkdir()
                 subprocess.run(["chattr", "+i", str(where / "locked")], check=False)
 
-            yield Case("output", f"{cmd.name}: {out} in an immutable directory",
-                       replace(cmd.argv, "locked/" + Path(out).name), dict(cmd.files),
-                       immutable, (), expect_fail=True)
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} in an immutable directory",
+                replace(cmd.argv, "locked/" + Path(out).name),
+                dict(cmd.files),
+                immutable,
+                (),
+                expect_fail=True,
+            )
 
             def old_in_immutable(where: Path, out: str = out) -> None:
                 (where / "locked").mkdir()
@@ -684,27 +873,49 @@ def output_cases(base: Path) -> Iterator[Case]:
                     p.write_text("earlier output\n")
                 subprocess.run(["chattr", "+i", str(where / "locked")], check=False)
 
-            yield Case("output", f"{cmd.name}: {out} replacing a file in an immutable directory",
-                       replace(cmd.argv, "locked/" + Path(out).name), dict(cmd.files),
-                       old_in_immutable, (), expect_fail=True)
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} replacing a file in an immutable directory",
+                replace(cmd.argv, "locked/" + Path(out).name),
+                dict(cmd.files),
+                old_in_immutable,
+                (),
+                expect_fail=True,
+            )
 
             def parent_file(where: Path) -> None:
                 (where / "afile").write_text("keep me\n")
 
-            yield Case("output", f"{cmd.name}: {out} under a file", replace(cmd.argv, "afile/" + out),
-                       dict(cmd.files), parent_file, (), expect_fail=True)
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} under a file",
+                replace(cmd.argv, "afile/" + out),
+                dict(cmd.files),
+                parent_file,
+                (),
+                expect_fail=True,
+            )
 
             def nonempty(where: Path, out: str = out) -> None:
                 (where / out).mkdir(parents=True, exist_ok=True)
                 (where / out / "notes.txt").write_text("mine\n")
 
-            yield Case("output", f"{cmd.name}: {out} non-empty foreign dir", cmd.argv, dict(cmd.files),
-                       nonempty, cmd.outputs, expect_fail=out in TREE_OUTPUTS)
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} non-empty foreign dir",
+                cmd.argv,
+                dict(cmd.files),
+                nonempty,
+                cmd.outputs,
+                expect_fail=out in TREE_OUTPUTS,
+            )
 
             def fifo(where: Path, out: str = out) -> None:
                 os.mkfifo(where / out)
 
-            yield Case("output", f"{cmd.name}: {out} is a FIFO", cmd.argv, dict(cmd.files), fifo, ())
+            yield Case(
+                "output", f"{cmd.name}: {out} is a FIFO", cmd.argv, dict(cmd.files), fifo, ()
+            )
 
             def readonly_mount_like(where: Path, out: str = out) -> None:
                 # An existing earlier output that must survive: a regular file of the user
@@ -712,16 +923,42 @@ def output_cases(base: Path) -> Iterator[Case]:
                 if "." in Path(out).name and not out.endswith(".mcap"):
                     p.write_text("old output\n")
 
-            yield Case("output", f"{cmd.name}: {out} over an old file", cmd.argv, dict(cmd.files),
-                       readonly_mount_like, cmd.outputs)
+            yield Case(
+                "output",
+                f"{cmd.name}: {out} over an old file",
+                cmd.argv,
+                dict(cmd.files),
+                readonly_mount_like,
+                cmd.outputs,
+            )
         if len(outs) >= 2:
-            yield Case("output", f"{cmd.name}: two outputs the same", [outs[0] if a == outs[1] else a for a in cmd.argv],
-                       dict(cmd.files), None, (), expect_fail=True)
+            yield Case(
+                "output",
+                f"{cmd.name}: two outputs the same",
+                [outs[0] if a == outs[1] else a for a in cmd.argv],
+                dict(cmd.files),
+                None,
+                (),
+                expect_fail=True,
+            )
 
 
 # ---- numeric options
 
-NUMBERS = ["0", "-1", "1e300", "-1e300", "nan", "inf", "-inf", "abc", "1e-300", "99999999999999999999", "0.5", ""]
+NUMBERS = [
+    "0",
+    "-1",
+    "1e300",
+    "-1e300",
+    "nan",
+    "inf",
+    "-inf",
+    "abc",
+    "1e-300",
+    "99999999999999999999",
+    "0.5",
+    "",
+]
 
 
 def number_cases(base: Path) -> Iterator[Case]:
@@ -734,63 +971,305 @@ def number_cases(base: Path) -> Iterator[Case]:
                     argv[i + 1] = value
                 else:
                     argv += [opt, value]
-                yield Case("number", f"{cmd.name}: {opt} {value!r}", argv, dict(cmd.files), None,
-                           cmd.outputs, ok_codes=(0, 1, 2, 3),
-                           expect_fail=value in ("nan", "inf", "-inf", "abc", "", "1e300", "-1e300", "99999999999999999999"))
+                yield Case(
+                    "number",
+                    f"{cmd.name}: {opt} {value!r}",
+                    argv,
+                    dict(cmd.files),
+                    None,
+                    cmd.outputs,
+                    ok_codes=(0, 1, 2, 3),
+                    expect_fail=value
+                    in ("nan", "inf", "-inf", "abc", "", "1e300", "-1e300", "99999999999999999999"),
+                )
     extra = [
-        ("plan: --keep-in-view 0x0", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "0x0"]),
-        ("plan: --keep-in-view -5x10", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "-5x10"]),
-        ("plan: --keep-in-view 1e9x1e9", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "1e9x1e9"]),
-        ("plan: --keep-in-view 99999999x99999999", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "99999999x99999999"]),
-        ("plan: --keep-in-view nanxnan", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "nanxnan"]),
-        ("plan: --keep-in-view auto (no size)", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "auto"]),
-        ("plan: --margin 1e6", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "1280x1024", "--margin", "1e6"]),
+        (
+            "plan: --keep-in-view 0x0",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "0x0"],
+        ),
+        (
+            "plan: --keep-in-view -5x10",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "-5x10"],
+        ),
+        (
+            "plan: --keep-in-view 1e9x1e9",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "1e9x1e9"],
+        ),
+        (
+            "plan: --keep-in-view 99999999x99999999",
+            [
+                "plan",
+                "params.json",
+                "--points",
+                "5",
+                "--out",
+                "t.csv",
+                "--keep-in-view",
+                "99999999x99999999",
+            ],
+        ),
+        (
+            "plan: --keep-in-view nanxnan",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "nanxnan"],
+        ),
+        (
+            "plan: --keep-in-view auto (no size)",
+            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "auto"],
+        ),
+        (
+            "plan: --margin 1e6",
+            [
+                "plan",
+                "params.json",
+                "--points",
+                "5",
+                "--out",
+                "t.csv",
+                "--keep-in-view",
+                "1280x1024",
+                "--margin",
+                "1e6",
+            ],
+        ),
     ]
     for name, argv in extra:
-        yield Case("number", name, argv, {"params.json": "params.json"}, None, ("t.csv", "t.plan.json"),
-                   ok_codes=(0, 1, 2))
-    frames = ["initial=-1", "initial=999999", "initial=@-5", "initial=@nan", "initial=@inf", "initial=@1e300",
-              "initial=abc", "initial=", "=3", "bogus=0", "initial=99999999999999999999"]
+        yield Case(
+            "number",
+            name,
+            argv,
+            {"params.json": "params.json"},
+            None,
+            ("t.csv", "t.plan.json"),
+            ok_codes=(0, 1, 2),
+        )
+    frames = [
+        "initial=-1",
+        "initial=999999",
+        "initial=@-5",
+        "initial=@nan",
+        "initial=@inf",
+        "initial=@1e300",
+        "initial=abc",
+        "initial=",
+        "=3",
+        "bogus=0",
+        "initial=99999999999999999999",
+    ]
     for fr in frames:
-        argv = ["capture", "cam.bag", "--topic", "/camera/image_raw", "--frame", fr, "--frame", "translated=1",
-                "--frame", "rotated=2", "--frame", "desired=3", "--out", "cap"]
-        yield Case("number", f"capture: --frame {fr}", argv, {"cam.bag": "cam.bag"}, None, ("cap",), expect_fail=True)
+        argv = [
+            "capture",
+            "cam.bag",
+            "--topic",
+            "/camera/image_raw",
+            "--frame",
+            fr,
+            "--frame",
+            "translated=1",
+            "--frame",
+            "rotated=2",
+            "--frame",
+            "desired=3",
+            "--out",
+            "cap",
+        ]
+        yield Case(
+            "number",
+            f"capture: --frame {fr}",
+            argv,
+            {"cam.bag": "cam.bag"},
+            None,
+            ("cap",),
+            expect_fail=True,
+        )
     for name, argv in [
-        ("capture: no such topic", ["capture", "cam.bag", "--topic", "/nope", "--frame", "initial=0", "--out", "cap"]),
-        ("capture: wrong type topic", ["capture", "cam.bag", "--topic", "/camera/camera_info", "--frame", "initial=0", "--out", "cap"]),
-        ("capture: duplicate role", ["capture", "cam.bag", "--topic", "/camera/image_raw", "--frame", "initial=0", "--frame", "initial=1", "--out", "cap"]),
-        ("capture: --still empty", ["capture", "cam.bag", "--topic", "/camera/image_raw", "--still", "", "--out", "cap"]),
-        ("capture: --still bogus role", ["capture", "cam.bag", "--topic", "/camera/image_raw", "--still", "foo,bar", "--out", "cap"]),
-        ("capture: --still and --frame", ["capture", "cam.bag", "--topic", "/camera/image_raw", "--still", "initial", "--frame", "initial=0", "--out", "cap"]),
-        ("capture: ros2 dir", ["capture", "cam_ros2", "--topic", "/camera/image_raw/compressed", "--frame", "initial=0", "--frame", "translated=1", "--frame", "rotated=2", "--frame", "desired=3", "--out", "cap"]),
+        (
+            "capture: no such topic",
+            ["capture", "cam.bag", "--topic", "/nope", "--frame", "initial=0", "--out", "cap"],
+        ),
+        (
+            "capture: wrong type topic",
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/camera_info",
+                "--frame",
+                "initial=0",
+                "--out",
+                "cap",
+            ],
+        ),
+        (
+            "capture: duplicate role",
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/image_raw",
+                "--frame",
+                "initial=0",
+                "--frame",
+                "initial=1",
+                "--out",
+                "cap",
+            ],
+        ),
+        (
+            "capture: --still empty",
+            ["capture", "cam.bag", "--topic", "/camera/image_raw", "--still", "", "--out", "cap"],
+        ),
+        (
+            "capture: --still bogus role",
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/image_raw",
+                "--still",
+                "foo,bar",
+                "--out",
+                "cap",
+            ],
+        ),
+        (
+            "capture: --still and --frame",
+            [
+                "capture",
+                "cam.bag",
+                "--topic",
+                "/camera/image_raw",
+                "--still",
+                "initial",
+                "--frame",
+                "initial=0",
+                "--out",
+                "cap",
+            ],
+        ),
+        (
+            "capture: ros2 dir",
+            [
+                "capture",
+                "cam_ros2",
+                "--topic",
+                "/camera/image_raw/compressed",
+                "--frame",
+                "initial=0",
+                "--frame",
+                "translated=1",
+                "--frame",
+                "rotated=2",
+                "--frame",
+                "desired=3",
+                "--out",
+                "cap",
+            ],
+        ),
     ]:
-        yield Case("number", name, argv, {"cam.bag": "cam.bag", "cam_ros2": "cam_ros2"}, None, ("cap",),
-                   expect_fail=name != "capture: ros2 dir")
+        yield Case(
+            "number",
+            name,
+            argv,
+            {"cam.bag": "cam.bag", "cam_ros2": "cam_ros2"},
+            None,
+            ("cap",),
+            expect_fail=name != "capture: ros2 dir",
+        )
     for name, argv in [
-        ("figures: --label count", ["figures", "run.mcap", "--label", "a", "--label", "b", "--out", "figs"]),
-        ("figures: two trajectories one run", ["figures", "run.mcap", "-t", "traj.csv", "-t", "traj.csv", "--out", "figs"]),
-        ("figures: paper run + workcell traj", ["figures", "prun.bag", "-t", "traj.csv", "--out", "figs"]),
+        (
+            "figures: --label count",
+            ["figures", "run.mcap", "--label", "a", "--label", "b", "--out", "figs"],
+        ),
+        (
+            "figures: two trajectories one run",
+            ["figures", "run.mcap", "-t", "traj.csv", "-t", "traj.csv", "--out", "figs"],
+        ),
+        (
+            "figures: paper run + workcell traj",
+            ["figures", "prun.bag", "-t", "traj.csv", "--out", "figs"],
+        ),
         ("figures: no input", ["figures", "--out", "figs"]),
         ("figures: --format gif", ["figures", "run.mcap", "--out", "figs", "--format", "gif"]),
         ("figures: same run twice", ["figures", "run.mcap", "run.mcap", "--out", "figs"]),
-        ("servo: --out run.json", ["servo", "traj.csv", "--scene", "scene.json", "--out", "run.json"]),
-        ("servo: paper traj on workcell", ["servo", "ptraj.csv", "--scene", "scene.json", "--out", "r.mcap"]),
-        ("servo: pinv + damping", ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap", "--inverse", "pinv", "--damping", "5"]),
-        ("servo: estimated opts without estimated", ["servo", "traj.csv", "--scene", "scene.json", "--out", "r.mcap", "--depth-error", "0.1"]),
-        ("reconstruct: --distortion without --refine", ["reconstruct", "features.json", "--out", "p.json", "--distortion", "k1"]),
-        ("reconstruct: --center origin", ["reconstruct", "features.json", "--out", "p.json", "--center", "origin"]),
-        ("reconstruct: --center bogus", ["reconstruct", "features.json", "--out", "p.json", "--center", "bogus"]),
-        ("simulate: --bag-storage bogus", ["simulate", "scene.json", "--out", "out", "--bag", "b", "--bag-storage", "zip"]),
-        ("simulate: --hold without --fps", ["simulate", "scene.json", "--out", "out", "--hold", "2"]),
+        (
+            "servo: --out run.json",
+            ["servo", "traj.csv", "--scene", "scene.json", "--out", "run.json"],
+        ),
+        (
+            "servo: paper traj on workcell",
+            ["servo", "ptraj.csv", "--scene", "scene.json", "--out", "r.mcap"],
+        ),
+        (
+            "servo: pinv + damping",
+            [
+                "servo",
+                "traj.csv",
+                "--scene",
+                "scene.json",
+                "--out",
+                "r.mcap",
+                "--inverse",
+                "pinv",
+                "--damping",
+                "5",
+            ],
+        ),
+        (
+            "servo: estimated opts without estimated",
+            [
+                "servo",
+                "traj.csv",
+                "--scene",
+                "scene.json",
+                "--out",
+                "r.mcap",
+                "--depth-error",
+                "0.1",
+            ],
+        ),
+        (
+            "reconstruct: --distortion without --refine",
+            ["reconstruct", "features.json", "--out", "p.json", "--distortion", "k1"],
+        ),
+        (
+            "reconstruct: --center origin",
+            ["reconstruct", "features.json", "--out", "p.json", "--center", "origin"],
+        ),
+        (
+            "reconstruct: --center bogus",
+            ["reconstruct", "features.json", "--out", "p.json", "--center", "bogus"],
+        ),
+        (
+            "simulate: --bag-storage bogus",
+            ["simulate", "scene.json", "--out", "out", "--bag", "b", "--bag-storage", "zip"],
+        ),
+        (
+            "simulate: --hold without --fps",
+            ["simulate", "scene.json", "--out", "out", "--hold", "2"],
+        ),
         ("unknown command", ["frobnicate"]),
         ("unknown option", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--bogus"]),
         ("missing --out", ["plan", "params.json", "--points", "5"]),
     ]:
-        files = {"run.mcap": "run.mcap", "traj.csv": "traj.csv", "prun.bag": "prun.bag", "ptraj.csv": "ptraj.csv",
-                 "scene.json": "scene.json", "features.json": "features.json", "params.json": "params.json"}
-        yield Case("number", name, argv, files, None, ("figs", "r.mcap", "p.json", "out", "b", "t.csv"),
-                   ok_codes=(0, 1, 2, 3),
-                   expect_fail=name not in ("reconstruct: --center origin",))
+        files = {
+            "run.mcap": "run.mcap",
+            "traj.csv": "traj.csv",
+            "prun.bag": "prun.bag",
+            "ptraj.csv": "ptraj.csv",
+            "scene.json": "scene.json",
+            "features.json": "features.json",
+            "params.json": "params.json",
+        }
+        yield Case(
+            "number",
+            name,
+            argv,
+            files,
+            None,
+            ("figs", "r.mcap", "p.json", "out", "b", "t.csv"),
+            ok_codes=(0, 1, 2, 3),
+            expect_fail=name not in ("reconstruct: --center origin",),
+        )
 
 
 # ---- signals
@@ -810,8 +1289,15 @@ def signal_cases(base: Path, per_command: int = 4, seed: int = 3) -> Iterator[Ca
                     if "." in Path(out).name and not out.endswith((".mcap", ".bag")):
                         p.write_text("earlier output\n")
 
-            yield Case("signal", f"{cmd.name}: {sig.name} at {delay:.2f} s", cmd.argv, dict(cmd.files),
-                       old_outputs, cmd.outputs, signal_after=(sig, delay))
+            yield Case(
+                "signal",
+                f"{cmd.name}: {sig.name} at {delay:.2f} s",
+                cmd.argv,
+                dict(cmd.files),
+                old_outputs,
+                cmd.outputs,
+                signal_after=(sig, delay),
+            )
 
 
 CATEGORIES = {
@@ -836,8 +1322,9 @@ def main() -> int:
     mount_places(args.work)
     cases: list[Case] = []
     for name in args.only or sorted(CATEGORIES):
-        gen = CATEGORIES[name]
-        found = list(gen(base, args.per_kind) if name == "field" else gen(base))
+        found = list(
+            field_cases(base, args.per_kind) if name == "field" else CATEGORIES[name](base)
+        )
         cases += [c for c in found if args.match in c.name]
     runs = args.work / "runs"
     try:

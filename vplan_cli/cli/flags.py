@@ -11,6 +11,7 @@ from typing import Any
 
 import typer
 import typer.core
+from typer._click import Context as ClickContext  # what typer's commands are given
 
 from vplan_cli.errors import Remedy, VplanError
 
@@ -180,14 +181,14 @@ class VplanCommand(typer.core.TyperCommand):
             if isinstance(param, typer.core.TyperArgument | typer.core.TyperOption):
                 _tidy(self.name or "", param)
 
-    def get_help_option(self, ctx: typer.Context) -> typer.core.TyperOption | None:
+    def get_help_option(self, ctx: ClickContext) -> typer.core.TyperOption | None:
         """``--help``, a flag: no type after it."""
         option = super().get_help_option(ctx)
         if option is not None:
             option.metavar = ""
         return option
 
-    def collect_usage_pieces(self, ctx: typer.Context) -> list[str]:
+    def collect_usage_pieces(self, ctx: ClickContext) -> list[str]:
         """``[OPTIONS] NAME`` or ``[OPTIONS] [NAME ...]``."""
         pieces = [self.options_metavar] if self.options_metavar else []
         for param in self.get_params(ctx):
@@ -204,7 +205,7 @@ class VplanCommand(typer.core.TyperCommand):
 class VplanGroup(typer.core.TyperGroup):
     """The ``vplan`` group: its --help flag without a type, like every command's."""
 
-    def get_help_option(self, ctx: typer.Context) -> typer.core.TyperOption | None:
+    def get_help_option(self, ctx: ClickContext) -> typer.core.TyperOption | None:
         """``--help``, a flag: no type after it."""
         option = super().get_help_option(ctx)
         if option is not None:

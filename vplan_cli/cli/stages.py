@@ -56,9 +56,7 @@ MAX_SEGMENT_S = 3600.0
 MAX_RECORDING_FRAMES = 1_000_000
 
 
-def _check_recording(
-    scene: Scene, fps: float, hold: float, move: float, bag: Path | None
-) -> None:
+def _check_recording(scene: Scene, fps: float, hold: float, move: float, bag: Path | None) -> None:
     """Bound the continuous recording's numbers, and its size by the free disk space.
 
     Raises:
@@ -68,8 +66,11 @@ def _check_recording(
     import math
     import shutil
 
-    for value, flag, top in ((fps, "--fps", MAX_FPS), (hold, "--hold", MAX_SEGMENT_S),
-                             (move, "--move", MAX_SEGMENT_S)):
+    for value, flag, top in (
+        (fps, "--fps", MAX_FPS),
+        (hold, "--hold", MAX_SEGMENT_S),
+        (move, "--move", MAX_SEGMENT_S),
+    ):
         if not (math.isfinite(value) and 0 < value <= top):
             msg = f"must be in (0, {top:g}], got {value:g}"
             raise UsageError(msg, flag)
@@ -131,9 +132,7 @@ def simulate(
     ] = None,
     move: Annotated[
         float | None,
-        typer.Option(
-            "--move", help="With --fps: smooth motion between poses, s (default 1.0)."
-        ),
+        typer.Option("--move", help="With --fps: smooth motion between poses, s (default 1.0)."),
     ] = None,
     omit_lens: Annotated[
         bool,
@@ -247,7 +246,6 @@ def reconstruct(
     from vplan_cli.core.memory import check_memory
     from vplan_cli.core.numerics import checked
     from vplan_cli.io.features import Features
-    from vplan_cli.io.scene import Scene
     from vplan_cli.io.files import Outputs, read_model, write_model
     from vplan_cli.pipeline import reconstruct as run
 
