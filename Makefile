@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording bench-render clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -155,6 +155,9 @@ bench-sweep: $(STAMP)
 ## Plans and servo runs under pixel noise: the README's table and docs/noise.png.
 bench-scaling: $(STAMP)  # reconstruct's cost in N, linear and --refine (issue 9)
 	$(PY) benchmarks/bench_scaling.py
+
+bench-render: $(STAMP)  # render_tags against sampling every pixel (issue 9: huge tags)
+	$(PY) benchmarks/bench_render.py
 
 bench-noise: $(STAMP)
 	$(PY) benchmarks/bench_noise.py --seeds 12 --servo-seeds 5 --plot docs/noise.png

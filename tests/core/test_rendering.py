@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from tests.images import sampled_everywhere
 from vplan_cli.core.geometry import project, transform
 from vplan_cli.core.lens import Lens
 from vplan_cli.core.rendering import (
@@ -222,35 +223,6 @@ def test_robot_reaches_learning_poses_and_refuses_unreachable_ones() -> None:
         robot_through_poses(q0, {"initial": T0, "rotated": turned}, tight)
 
 
-def _sampled_everywhere(
-    width: int, height: int, views: list[TagView], grey: float, s: int, lens: Lens | None
-) -> np.ndarray:
-    """The reference renderer: every pixel of every tag's box sampled, composited far to near."""
-    from vplan_cli.core.rendering import _sampled, real_outline
-
-    image = np.full((height, width), grey)
-    for view in sorted(views, key=lambda v: -v.depth):
-        outline = real_outline(view, lens)
-        u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
-        v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
-        u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
-        v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
-        if u1 <= u0 or v1 <= v0:
-            continue
-        iu, iv = (a.ravel() for a in np.meshgrid(np.arange(u0, u1), np.arange(v0, v1)))
-        centres = (iu.astype(float), iv.astype(float))
-        Ju = None
-        if lens is not None:
-            ideal = lens.undistort(np.column_stack(centres))
-            Ju = np.linalg.inv(lens.pixel_jacobian(ideal))
-            centres = (ideal[:, 0], ideal[:, 1])
-        alpha, value = _sampled(view, iu, iv, centres, Ju, s)
-        shape = (v1 - v0, u1 - u0)
-        window = image[v0:v1, u0:u1]
-        image[v0:v1, u0:u1] = window * (1.0 - alpha.reshape(shape)) + value.reshape(shape)
-    return image
-
-
 @given(
     seed=st.integers(0, 2**32 - 1),
     size=st.floats(0.02, 0.6),
@@ -281,5 +253,5 @@ def test_render_equals_sampling_every_pixel(seed: int, size: float, k1: float | 
     ]
     views = tag_views(K, _camera_looking_down(0.8), np.eye(4), tags)
     fast = render_tags(160, 120, views, 90.0, 4, lens)
-    slow = _sampled_everywhere(160, 120, views, 90.0, 4, lens)
+    slow = sampled_everywhere(160, 120, views, 90.0, 4, lens)
     assert np.abs(fast - slow).max() < 1e-9

@@ -750,9 +750,13 @@ def mount_places(work: Path) -> None:
         PLACES[name] = str(place)
     if "full" in PLACES:
         filler = Path(PLACES["full"]) / "filler"
-        with filler.open("wb") as f, contextlib.suppress(OSError):
-            while True:
-                f.write(b"x" * 4096)
+        fd = os.open(filler, os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
+        try:
+            with contextlib.suppress(OSError):
+                while True:
+                    os.write(fd, b"x" * 4096)
+        finally:
+            os.close(fd)
         # leave a little room, so that small writes pass and large ones fail mid-way
         os.truncate(filler, max(filler.stat().st_size - 4096, 0))
 

@@ -9,6 +9,7 @@ from pydantic import Field, FiniteFloat, model_validator
 
 from vplan_cli.core.planning import PlanCovariance
 from vplan_cli.core.reconstruction import Center, LinearFit, ProjectiveReconstruction
+from vplan_cli.errors import InputError
 from vplan_cli.io.common import MAX_FEATURES, Id, Matrix3, Model, PixelPoint, Vec3
 from vplan_cli.io.features import ImageSize
 from vplan_cli.io.lens import CameraLens
@@ -212,13 +213,18 @@ class RefinementReport(Model):
         return self.plan_covariance_array(n)
 
     def plan_covariance_array(self, n: int) -> np.ndarray | None:
-        """``plan_covariance`` as an array, when present and of the size for ``n`` features."""
+        """``plan_covariance`` as an array, when present.
+
+        Raises:
+            InputError: it is not the (15 + 5N)² matrix of ``n`` features (a corrupt file).
+        """
         if self.plan_covariance is None:
             return None
-        C = np.asarray(self.plan_covariance, dtype=float)
-        if C.shape != (15 + 5 * n, 15 + 5 * n):
-            return None
-        return C
+        size = 15 + 5 * n
+        if len(self.plan_covariance) != size or any(len(r) != size for r in self.plan_covariance):
+            msg = f"refinement.plan_covariance: must be {size}x{size} (15 + 5N, N = {n} features)"
+            raise InputError(msg)
+        return np.asarray(self.plan_covariance, dtype=float)
 
 
 class Params(Model):
