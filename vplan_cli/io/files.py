@@ -304,7 +304,11 @@ class Outputs:
             msg_0 = f"its parent {parent} is a file, not a directory"
             raise InputError(msg_0, dest.label())
         if not os.access(parent, os.W_OK | os.X_OK):
-            msg_0 = f"cannot write into {parent}: permission denied"
+            why = "permission denied"
+            with suppress(OSError):
+                if os.statvfs(parent).f_flag & os.ST_RDONLY:
+                    why = "a read-only file system"
+            msg_0 = f"cannot write into {parent}: {why}"
             raise StageError(msg_0, dest.label())
         where = dest.where
         if dest.directory_kind is None:
