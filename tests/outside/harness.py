@@ -573,6 +573,13 @@ def _mutate(doc: Any, path: tuple[Any, ...], how: str) -> str:
 def field_cases(base: Path, per_kind: int | None = None, seed: int = 1) -> Iterator[Case]:
     rng = random.Random(seed)
     targets = [
+        ("paper-scene", "paper.json", ["simulate", "paper.json", "--out", "out"], ("out",)),
+        (
+            "paper-servo",
+            "paper.json",
+            ["servo", "ptraj.csv", "--scene", "paper.json", "--out", "r.mcap"],
+            ("r.mcap",),
+        ),
         ("scene", "scene.json", ["simulate", "scene.json", "--out", "out"], ("out",)),
         (
             "features",
@@ -622,6 +629,8 @@ def field_cases(base: Path, per_kind: int | None = None, seed: int = 1) -> Itera
             rel = "params.json"
         if kind == "servo-scene":
             files = {"scene.json": "scene.json", "traj.csv": "traj.csv"}
+        if kind == "paper-servo":
+            files = {"paper.json": "paper.json", "ptraj.csv": "ptraj.csv"}
         if kind == "spec":
             files = {"spec.json": "spec.json", "paper.json": "paper.json"}
         combos = [(p, how) for p in _leaf_paths(doc) for how in BAD_VALUES]
@@ -1279,8 +1288,8 @@ def number_cases(base: Path) -> Iterator[Case]:
 # ---- signals
 
 
-def signal_cases(base: Path, per_command: int = 4, seed: int = 3) -> Iterator[Case]:
-    rng = random.Random(seed)
+def signal_cases(base: Path, per_command: int = 4, seed: int | None = None) -> Iterator[Case]:
+    rng = random.Random(int(os.environ.get("VPLAN_OUTSIDE_SEED", "3")) if seed is None else seed)
     for cmd in commands():
         for k in range(per_command):
             sig = signal.SIGINT if k % 2 == 0 else signal.SIGTERM
