@@ -137,13 +137,14 @@ def test_usage_texts(vplan: Vplan) -> None:
     assert "error" not in res.err
     assert "Usage: vplan" in res.out
     for command, arg in [
-        ("simulate", "{SCENE}"),
-        ("reconstruct", "{FEATURES}"),
-        ("plan", "{PARAMS}"),
-        ("servo", "{TRAJECTORY}"),
-        ("capture", "{BAG}"),
-        ("extract", "{CAPTURE}"),
-        ("figures", "[RUNBAG]..."),
+        ("simulate", "SCENE"),
+        ("reconstruct", "FEATURES"),
+        ("plan", "PARAMS"),
+        ("servo", "TRAJ.csv"),
+        ("capture", "BAG"),
+        ("extract", "CAPTURE"),
+        ("figures", "[RUNBAG ...]"),
+        ("sweep", "SPEC"),
     ]:
         res = vplan(command, "--help")
         assert f"vplan {command} [OPTIONS] {arg}" in res.out, res.out
