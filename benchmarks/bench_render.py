@@ -44,13 +44,16 @@ def main() -> None:
         markers = scene.markers
         assert markers is not None
         cam = scene.camera
-        assert cam.width is not None and cam.height is not None
+        assert cam.width is not None
+        assert cam.height is not None
         K = np.asarray(cam.K, dtype=float)
         models = tag_models(
             scene.feature_ids(), scene.model_points(), *scene.tag_axes(), markers.size_m
         )
         poses = list(learning_poses_of(scene).values())[: args.roles]
-        views = [tag_views(K, cam.pose.matrix(), T, models, markers.quiet_zone_cells) for T in poses]
+        views = [
+            tag_views(K, cam.pose.matrix(), T, models, markers.quiet_zone_cells) for T in poses
+        ]
         t0 = time.process_time()
         fast = [render_tags(cam.width, cam.height, v, 128.0, 8) for v in views]
         t_fast = time.process_time() - t0

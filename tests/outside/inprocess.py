@@ -17,7 +17,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from tests.outside.harness import build_base, field_cases, judge, snapshot
+from tests.outside.harness import Case, build_base, field_cases, judge, snapshot
 from vplan_cli.cli.main import main as vplan
 
 
@@ -30,7 +30,7 @@ def main() -> int:
     args = parser.parse_args()
     base = args.work / "base"
     build_base(base)
-    by_kind: dict[str, list] = {}
+    by_kind: dict[str, list[Case]] = {}
     for case in field_cases(base):
         by_kind.setdefault(case.name.split(":")[0], []).append(case)
     kinds = args.kind or ["features", "params", "params_refined"]
