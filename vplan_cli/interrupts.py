@@ -26,6 +26,7 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 _received: int | None = None
 _raised = False
+_finished = False  # the command's outputs are committed: a signal now changes nothing
 _depth = 0
 _hook: Any = None  # the sys.unraisablehook that install() put in place
 
@@ -42,8 +43,8 @@ def exit_code() -> int:
 
 def _handler(signum: int, frame: FrameType | None) -> None:
     global _received, _raised
-    if _received is not None:
-        return  # already unwinding: let the cleanup finish
+    if _received is not None or _finished:
+        return  # already unwinding (let the cleanup finish), or nothing left to stop
     _received = signum
     if _depth == 0:
         _raised = True
@@ -63,10 +64,10 @@ def _unraisable(hook: Any) -> Any:
 
 def install() -> dict[int, Any]:
     """Handle SIGINT and SIGTERM as described above (main thread only); the old handlers."""
-    global _received, _raised, _hook
+    global _received, _raised, _hook, _finished
     if threading.current_thread() is not threading.main_thread():
         return {}
-    _received, _raised = None, False
+    _received, _raised, _finished = None, False, False
     old: dict[int, Any] = {sig: signal.signal(sig, _handler) for sig in SIGNALS}
     if sys.unraisablehook is not _hook:
         _hook = _unraisable(sys.unraisablehook)
@@ -90,10 +91,21 @@ def ignore(old: dict[int, Any]) -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+def finished() -> None:
+    """The command has committed all its outputs: a later SIGINT/SIGTERM is ignored.
+
+    Only its report is left to print; stopping it now would exit 130/143 ("interrupted")
+    with the new outputs in place, which is not what an interrupted command leaves.
+    """
+    global _finished
+    if _received is None:
+        _finished = True
+
+
 def reset() -> None:
     """Forget a received signal (tests run several commands in one process)."""
-    global _received, _raised
-    _received, _raised = None, False
+    global _received, _raised, _finished
+    _received, _raised, _finished = None, False, False
 
 
 def check() -> None:

@@ -263,3 +263,51 @@ def test_a_symlinked_output_is_written_through_to_its_target(tmp_path: Path) -> 
     assert (tmp_path / "real.csv").read_text() == "new"
     assert (tmp_path / "sub" / "new.csv").read_text() == "made"
     assert not temporaries(tmp_path)
+
+
+@pytest.mark.parametrize("at", [1, 2, 3])
+def test_a_signal_during_the_renames_puts_everything_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, at: int
+) -> None:
+    """SIGTERM between two renames of the commit: the renames finish, then are rolled back."""
+    _old_state(tmp_path)
+    before = snapshot(tmp_path)
+    real_rename = os.rename
+    count = [0]
+
+    def rename(a: Any, b: Any) -> None:
+        count[0] += 1
+        if count[0] == at:
+            os.kill(os.getpid(), signal.SIGTERM)  # deferred: recorded, raised after the block
+        real_rename(a, b)
+
+    old = interrupts.install()
+    try:
+        with pytest.raises(KeyboardInterrupt), _transaction(tmp_path) as outs:
+            _write_all(outs, tmp_path)
+            monkeypatch.setattr(os, "rename", rename)
+            outs.commit()
+    finally:
+        monkeypatch.setattr(os, "rename", real_rename)
+        interrupts.reset()
+        interrupts.restore(old)
+    assert count[0] >= at
+    assert snapshot(tmp_path) == before
+    assert temporaries(tmp_path) == []
+
+
+def test_a_signal_after_the_last_commit_is_ignored(tmp_path: Path) -> None:
+    """Only the report is left: the committed outputs stand and the command ends normally."""
+    old = interrupts.install()
+    try:
+        with Outputs() as outs:
+            outs.file(tmp_path / "a.json", "--out")
+            outs.write_text(tmp_path / "a.json", "new")
+            outs.commit()
+        interrupts.finished()
+        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt
+        assert interrupts.received() is None
+    finally:
+        interrupts.reset()
+        interrupts.restore(old)
+    assert (tmp_path / "a.json").read_text() == "new"

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from vplan_cli import interrupts
 from vplan_cli.core.detection import Refinement
 from vplan_cli.core.stills import MIN_STILL_S, STILL_TOLERANCE_PX
 from vplan_cli.errors import UsageError, about
@@ -274,6 +275,7 @@ def capture(
             outs.file(out / name, "--out")
         target = write_capture(out, got.capture, got.files, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     read = got.read
     picked = ", ".join(f"{r}=#{f.index} @{f.bag_time_s:.3f}s" for r, f in read.frames.items())
     typer.echo(
@@ -356,6 +358,7 @@ def extract(
             )
         write_model(out, found.features, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     ids = found.ids
     roles = list(found.features.roles())
     typer.echo(

@@ -12,6 +12,7 @@ from typing import Annotated
 
 import typer
 
+from vplan_cli import interrupts
 from vplan_cli.errors import InputError, UsageError, about
 
 DPI_RANGE = (10, 1200)
@@ -183,6 +184,7 @@ def figures(
             outputs=outs,
         )
         outs.commit()
+        interrupts.finished()  # only the report is left
     for report in result.runs:
         typer.echo(report.line())
     for number, name in sorted(result.paper.items()):

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from vplan_cli import interrupts
 from vplan_cli.cli.flags import SETTING_FLAGS
 from vplan_cli.core.jacobian import DepthSource, JacobianSource
 from vplan_cli.core.servo import Inverse, ServoSettings
@@ -272,6 +273,7 @@ def servo(
         if summary is not None:
             write_model(summary, result.summary, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     _report(result.summary, out, summary)
     if not result.run.converged:
         raise typer.Exit(EXIT_NOT_CONVERGED)

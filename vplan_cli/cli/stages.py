@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from vplan_cli import interrupts
 from vplan_cli.cli.capture_cmd import BagStorageChoice
 from vplan_cli.core.lens import DistortionTerms
 from vplan_cli.core.reconstruction import DEFAULT_CENTER, Center
@@ -204,6 +205,7 @@ def simulate(
         )
         write_model(target, sim.features, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     roles = list(sim.features.roles())
     n = len(sim.features.images.initial.points)
     typer.echo(f"wrote {target}: {n} features in {len(roles)} images ({', '.join(roles)})")
@@ -273,6 +275,7 @@ def reconstruct(
             raise
         write_model(out, params, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     report = params.refinement
     worst = max(params.fits.items(), key=lambda kv: kv[1].residual_max_px)
     modulus = params.G01_complex_modulus
@@ -373,6 +376,7 @@ def plan(
             require_finite(traj.uv, PIXEL_BOUND, "planned waypoints (px)", remedy)
         write_trajectory(out, traj, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     span = traj.uv.reshape(-1, 2)
     typer.echo(
         f"wrote {out}: {len(traj.sigmas)} steps x {len(traj.ids)} features, rotation "
@@ -412,6 +416,7 @@ def _plan_in_view(params: Path, points: int, out: Path, size: str, margin: float
         write_trajectory(out, traj, outs)
         write_model(sidecar, record, outs)
         outs.commit()
+        interrupts.finished()  # only the report is left
     chosen, d = record.chosen, record.default
     if record.searched:
         how = (

@@ -416,7 +416,9 @@ class Outputs:
                 except OSError as err:
                     failed = (dest, err)
                     break
-            if failed is not None:
+            if failed is None and interrupts.received() is not None:
+                self._roll_back()  # a signal during the renames: leave what was there
+            elif failed is not None:
                 self._roll_back()
             else:
                 self._committed = True
