@@ -283,10 +283,11 @@ def test_a_signal_during_the_renames_puts_everything_back(
 
     old = interrupts.install()
     try:
-        with pytest.raises(KeyboardInterrupt), _transaction(tmp_path) as outs:
+        with _transaction(tmp_path) as outs:
             _write_all(outs, tmp_path)
             monkeypatch.setattr(os, "rename", rename)
-            outs.commit()
+            with pytest.raises(KeyboardInterrupt):
+                outs.commit()
     finally:
         monkeypatch.setattr(os, "rename", real_rename)
         interrupts.reset()
