@@ -10,7 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from tests.images import sampled_everywhere
 from vplan_cli.core.geometry import project, transform
+from vplan_cli.core.lens import Lens
 from vplan_cli.core.rendering import (
     TagModel,
     TagView,
@@ -219,3 +221,37 @@ def test_robot_reaches_learning_poses_and_refuses_unreachable_ones() -> None:
     tight[5] = [-0.31, -0.29]
     with pytest.raises(InputError, match="within the joint limits"):
         robot_through_poses(q0, {"initial": T0, "rotated": turned}, tight)
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    size=st.floats(0.02, 0.6),
+    k1=st.sampled_from([None, -0.3, 0.1]),
+)
+@settings(max_examples=6, deadline=None)
+def test_render_equals_sampling_every_pixel(seed: int, size: float, k1: float | None) -> None:
+    """Sampling only the pixels that meet more than one cell changes no pixel.
+
+    Random tags, large ones overlapping and leaving the image, with and without a lens:
+    the image equals the reference that samples every pixel of every tag's box (up to the
+    floating-point rounding of the front-to-back compositing).
+    """
+    rng = np.random.default_rng(seed)
+    K = np.array([[300.0, 20.0, 80.0], [0.0, 290.0, 60.0], [0.0, 0.0, 1.0]])
+    lens = None if k1 is None else Lens(K, "plumb_bob", np.array([k1, 0.0, 0.0, 0.0, 0.0]))
+    tags = [
+        TagModel(
+            id=k,
+            eTt=tag_frame(
+                rng.uniform(-0.15, 0.15, 3) * [1, 1, 0.3],
+                [*rng.uniform(-0.4, 0.4, 2), 1.0],
+                [*rng.uniform(-1, 1, 2), 0.0],
+            ),
+            size_m=size,
+        )
+        for k in range(4)
+    ]
+    views = tag_views(K, _camera_looking_down(0.8), np.eye(4), tags)
+    fast = render_tags(160, 120, views, 90.0, 4, lens)
+    slow = sampled_everywhere(160, 120, views, 90.0, 4, lens)
+    assert np.abs(fast - slow).max() < 1e-9
