@@ -254,9 +254,12 @@ def test_refined_plan_is_the_one_of_the_dense_solver(
         np.testing.assert_allclose(np.asarray(ua), np.asarray(ub), atol=1e-8 * span)
         return
     assert ra.start == rb.start
-    # both stop where the cost is flat to ftol = 1e-10 (not at the same rounding point):
-    # the RMS agrees to 1e-10, the weakly determined parameters to about sqrt(ftol)
-    assert abs(ra.final_rms_px - rb.final_rms_px) <= 1e-9 * rb.final_rms_px
+    # both stop where a step's relative reduction of the cost falls below ftol = 1e-10 (not
+    # at the same rounding point): in a valley where LM converges linearly at a rate r the
+    # cost left is up to ftol r / (1 - r), tens of ftol for r 0.95..0.99 (measured: 2.9e-9
+    # in RMS on one draw, center=paper, sigma=0.5, seed=849); the weakly determined
+    # parameters agree to about sqrt(ftol)
+    assert abs(ra.final_rms_px - rb.final_rms_px) <= 1e-8 * rb.final_rms_px
     assert relative(a.G01, b.G01) < 1e-5
     assert relative(np.r_[a.g0, a.g01], np.r_[b.g0, b.g01]) < 1e-5  # g01 ~ 0 without a motion
     for name in ("initial_depths", "desired_depths"):
