@@ -84,9 +84,16 @@ def schur_least_squares(problem: _Problem, x0: np.ndarray, evaluations: int) -> 
 
 
 def dense_uncertainty(
-    problem: _Problem, x: np.ndarray, rec: ProjectiveReconstruction, fits: dict[str, LinearFit]
+    problem: _Problem,
+    x: np.ndarray,
+    rec: ProjectiveReconstruction,
+    fits: dict[str, LinearFit],
+    step: float = 1e-6,
 ) -> tuple[float, np.ndarray, np.ndarray]:
-    """The previous uncertainty: (noise, desired std, the whole plan covariance)."""
+    """The previous uncertainty: (noise, desired std, the whole plan covariance).
+
+    The model's derivatives are central differences of relative ``step``.
+    """
     J = problem.jacobian(x)
     m = J.shape[0] - problem.gauge_rows
     r = problem.residuals(x)[:m]
@@ -108,7 +115,7 @@ def dense_uncertainty(
     base = model_part(x)
     D_model = np.empty((len(base), problem.size))
     for j in range(problem.size):
-        h = 1e-6 * max(1.0, abs(float(x[j])))
+        h = step * max(1.0, abs(float(x[j])))
         xp, xm = x.copy(), x.copy()
         xp[j] += h
         xm[j] -= h
@@ -300,11 +307,18 @@ def test_uncertainty_by_blocks_is_the_dense_one(
         raise
     noise, desired_std, dense = dense_uncertainty(problem, x, rec, fits)
     assert ours.noise_px == pytest.approx(noise, rel=1e-12)
-    # ~1e-8: the dense reference differentiates single features centrally (an error of
-    # about 1e-10 N) and both round at eps * cond(J) (the square-root form of the Schur
-    # complement keeps the conditioning of J)
+    # ~1e-8: both round at eps * cond(J) (the square-root form of the Schur complement keeps
+    # the conditioning of J)
     tol = 5e-8
     assert relative(ours.desired_std_px, desired_std) < tol
+    # the plan covariances also carry the error of their central differences: both take
+    # them at the same relative step, the dense one along every parameter, ours along the
+    # globals and the mean feature (refinement._global_plan_jacobian), so they may differ by
+    # that error, which the reference at twice the step measures (about 1e-9 on most draws;
+    # 2e-5 on a paper-centre draw whose plan moves fast with the model, where the two agreed
+    # to 7e-8)
+    _, _, dense_2h = dense_uncertainty(problem, x, rec, fits, step=2e-6)
+    tol = max(tol, relative(dense, dense_2h))
     assert ours.plan_covariance is not None
     assert relative(ours.plan_covariance, dense) < tol
     blocks = PlanCovariance.of_dense(dense, problem.n)
