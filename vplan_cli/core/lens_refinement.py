@@ -186,26 +186,32 @@ def _best_start(
     budget: int,
     k_start: np.ndarray,
     extra: list[tuple[RigidModel, np.ndarray]] | None = None,
-) -> OptimizeResult:
-    """The lowest-cost converged solution from several starts.
+) -> tuple[OptimizeResult, _LensProblem]:
+    """The lowest-cost converged solution from several starts, and its problem.
 
     Strong barrel distortion has local minima near the linear start, which took the
     distorted points for pinhole ones. The starts:
     all terms from zero; k1 from each of :data:`K1_STARTS`; the pinhole refinement, then k1,
     then (for two terms) k1 and k2; k1 alone from zero, then both; and the ``extra`` starts
     (rigid models of points undistorted by guessed lenses, with those lenses' k).
+
+    Each ``extra`` start has its own problem: with one rotation the gauge (the origin along
+    the rotation's axis) is that start's, not ``model0``'s, whose axis may be far from it
+    and whose gauge then pulls the start into a false minimum.
     """
     terms = problem.terms
-    results = [_least_squares(problem, problem.pack_lens(model0, k_start), budget)]
+    results = [(_least_squares(problem, problem.pack_lens(model0, k_start), budget), problem)]
     budget = min(budget, ALTERNATIVE_BUDGET)
     for model, k in extra or []:
-        results.append(_least_squares(problem, problem.pack_lens(model, k), budget))
+        own = _LensProblem(px, T, model, terms)
+        results.append((_least_squares(own, own.pack_lens(model, k), budget), own))
     if np.any(k_start):
-        results.append(_least_squares(problem, problem.pack_lens(model0, np.zeros(terms)), budget))
+        x = problem.pack_lens(model0, np.zeros(terms))
+        results.append((_least_squares(problem, x, budget), problem))
     for k1 in K1_STARTS:
         k = np.zeros(terms)
         k[0] = k1
-        results.append(_least_squares(problem, problem.pack_lens(model0, k), budget))
+        results.append((_least_squares(problem, problem.pack_lens(model0, k), budget), problem))
     for pinhole_first in (True, False):
         model = model0
         if pinhole_first:
@@ -214,12 +220,13 @@ def _best_start(
         first = _LensProblem(px, T, model0, 1)
         r1 = _least_squares(first, first.pack_lens(model, np.zeros(1)), budget)
         if terms == 1:
-            results.append(r1)
+            results.append((r1, first))
             continue
         k = np.array([r1.x[first.i_k][0], 0.0])
-        results.append(_least_squares(problem, problem.pack_lens(first.unpack(r1.x), k), budget))
-    ok = [r for r in results if r.status > 0 and np.isfinite(r.cost)]
-    return min(ok, key=lambda r: float(r.cost)) if ok else results[0]
+        x = problem.pack_lens(first.unpack(r1.x), k)
+        results.append((_least_squares(problem, x, budget), problem))
+    ok = [(r, p) for r, p in results if r.status > 0 and np.isfinite(r.cost)]
+    return min(ok, key=lambda rp: float(rp[0].cost)) if ok else results[0]
 
 
 def _refuse(signal: np.ndarray, model: RigidModel, problem: _LensProblem) -> None:
@@ -288,21 +295,23 @@ def _guessed_models(
 ) -> list[tuple[RigidModel, np.ndarray]]:
     """Rigid models (in the normalised frame ``T``) and k of every acceptable guessed lens.
 
-    A guessed lens is acceptable when the linear steps accept its undistorted points with the
-    same rotations.
+    A guessed lens is acceptable when the linear steps accept its undistorted points with at
+    least the same rotations (the distorted points may hide one that the undistorted ones
+    show; the problem uses only ``rot_roles``).
     """
     out = []
     for lens in _guess_lenses(images):
         try:
             rec, start = _through(lens, images, center)
-            if set(rec.rotations) != rot_roles:
+            if not rot_roles <= set(rec.rotations):
                 continue
             model = initial_model(start.images, rec)
         except DegenerateGeometryError:
             continue
-        if set(model.rotations) != rot_roles:
+        if not rot_roles <= set(model.rotations):
             continue
-        model = replace(model, M=T @ np.linalg.inv(rec.normalisation) @ model.M)
+        rotations = {role: model.rotations[role] for role in rot_roles}
+        model = replace(model, M=T @ np.linalg.inv(rec.normalisation) @ model.M, rotations=rotations)
         f = float((np.linalg.inv(T) @ model.M)[0, 0])
         k = np.zeros(terms)
         k[0] = lens.D[0] * (f / lens.K[0, 0]) ** 2
@@ -411,7 +420,7 @@ def refine_with_distortion(
     if signal0.min() < MIN_DISTORTION_SIGNAL / 10:  # hopeless already at the start
         _refuse(signal0, model0, problem)
     extra = _guessed_models(maps, rec.center, rec.normalisation, set(model0.rotations), terms)
-    result = _best_start(px, rec.normalisation, model0, problem, budget, k_start, extra)
+    result, problem = _best_start(px, rec.normalisation, model0, problem, budget, k_start, extra)
     model = problem.unpack(result.x)
     k = result.x[problem.i_k].copy()
     final = problem.lens_residuals(model, k)
