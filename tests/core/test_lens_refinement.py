@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import Phase, assume, given, settings
+from hypothesis import Phase, assume, example, given, settings
 from hypothesis import strategies as st
 
 from tests.lens_scenes import LensScene, lens_scene
@@ -26,6 +26,9 @@ def _estimate(
 
 @settings(max_examples=4, deadline=None, phases=[Phase.explicit, Phase.generate])
 @given(seed=st.integers(0, 2**32 - 1), k1=st.floats(-0.4, -0.05), k2=st.floats(-0.03, 0.03))
+# the distorted points hide the second rotation, which the guessed lenses' starts show
+@example(seed=83, k1=-0.3711872551668906, k2=-0.0028648780628601246)
+@example(seed=3561900122, k1=-0.32107463561284244, k2=0.013669871911678462)
 def test_noise_free_terms_and_plan_are_exact(seed: int, k1: float, k2: float) -> None:
     """The lens, its K and the plan are recovered exactly, although no D is given."""
     scene = lens_scene(np.random.default_rng(seed), np.array([k1, k2, 0.0, 0.0, 0.0]))

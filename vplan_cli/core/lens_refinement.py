@@ -310,8 +310,8 @@ def _guessed_models(
             continue
         if not rot_roles <= set(model.rotations):
             continue
-        rotations = {role: model.rotations[role] for role in rot_roles}
-        model = replace(model, M=T @ np.linalg.inv(rec.normalisation) @ model.M, rotations=rotations)
+        M = T @ np.linalg.inv(rec.normalisation) @ model.M
+        model = replace(model, M=M, rotations={r: model.rotations[r] for r in rot_roles})
         f = float((np.linalg.inv(T) @ model.M)[0, 0])
         k = np.zeros(terms)
         k[0] = lens.D[0] * (f / lens.K[0, 0]) ** 2
