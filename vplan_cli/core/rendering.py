@@ -182,17 +182,58 @@ def tag_views(
     return views
 
 
+MIN_SHORTEST = 0.7
+"""Least length of a sample lattice's shortest vector, in units of ``1 / s`` px.
+
+The samples of a lattice lie on parallel lines ``1 / (s^2 |v|)`` px apart (``v`` its shortest
+vector): an edge parallel to them is placed to about that. The densest lattice reaches
+``1.07 / s``; the diagonal (generator 1) only ``1.41 / s^2``.
+"""
+
+
+def _shortest_vector(generator: int, m: int) -> float:
+    """Length (px) of the shortest nonzero vector of the rank-1 lattice ``(k, g k) / m`` mod 1."""
+    k = np.arange(1, m)
+    x = k / m
+    y = (k * generator % m) / m
+    return float(np.hypot(np.minimum(x, 1 - x), np.minimum(y, 1 - y)).min())
+
+
+def sample_generator(supersample: int) -> int:
+    """The generator ``g`` of the n-rooks lattice of :func:`sample_offsets` (``s >= 3``).
+
+    ``floor(0.618 s^2)`` (the golden ratio), else ``floor(0.38 s^2)`` (the historical
+    choices, kept so that renders do not change), the first that is coprime to ``s^2`` and
+    whose lattice's shortest vector is at least ``MIN_SHORTEST / s``; otherwise the generator coprime to ``s^2`` with the longest
+    shortest vector (smallest on ties). Before, ``s = 12, 18, 30`` fell back to ``g = 1``:
+    all samples on the pixel's diagonal.
+    """
+    m = supersample * supersample
+    for g in (int(0.6180339887 * m), int(0.38 * m)):
+        if np.gcd(g, m) == 1 and _shortest_vector(g, m) * supersample >= MIN_SHORTEST:
+            return g
+    coprime = [g for g in range(1, m) if np.gcd(g, m) == 1]
+    lengths = [_shortest_vector(g, m) for g in coprime]
+    return coprime[int(np.argmax(lengths))]
+
+
 def sample_offsets(supersample: int) -> np.ndarray:
     """(s^2, 2) sub-pixel sample offsets in (-0.5, 0.5): an n-rooks pattern.
 
-    Every sample has its own column and its own row (the rows are a fixed permutation of
-    the columns), so an edge of any direction sees ``s^2`` coverage levels, not ``s``
-    as with a regular grid: axis-aligned edges are placed to ``1 / s^2`` px.
+    Every sample has its own column and its own row (of ``s^2``), so an edge of any
+    direction sees ``s^2`` coverage levels, not ``s`` as with a regular grid: axis-aligned
+    edges are placed to ``1 / s^2`` px. For ``s >= 3`` the rows are ``g k mod s^2`` (a rank-1
+    lattice, see :func:`sample_generator`); every 4-sample lattice is a diagonal line, so
+    ``s = 2`` uses the rotated grid (rows 1, 3, 0, 2).
     """
     m = supersample * supersample
     k = np.arange(m)
-    step = next(p for p in (0.6180339887 * m, 0.38 * m, 1.0) if np.gcd(int(p), m) == 1 or p == 1.0)
-    perm = (k * int(step)) % m
+    if supersample == 1:
+        perm = k
+    elif supersample == 2:
+        perm = np.array([1, 3, 0, 2])
+    else:
+        perm = (k * sample_generator(supersample)) % m
     return np.column_stack([(k + 0.5) / m - 0.5, (perm + 0.5) / m - 0.5])
 
 
