@@ -97,13 +97,81 @@ def test_pattern_is_the_dictionary_code_with_a_white_quiet_zone() -> None:
         tag_pattern(587)
 
 
-def test_sample_offsets_are_n_rooks() -> None:
-    for s in (1, 4, 8, 16):
-        offsets = sample_offsets(s)
-        assert offsets.shape == (s * s, 2)
-        assert len(np.unique(offsets[:, 0])) == s * s
-        assert len(np.unique(offsets[:, 1])) == s * s
-        assert np.all(np.abs(offsets) < 0.5)
+SUPERSAMPLES = st.integers(1, 32)  # the bound of ImagingSettings.supersample (io/scene.py)
+
+
+@given(s=SUPERSAMPLES)
+@settings(max_examples=32, deadline=None)
+def test_sample_offsets_are_n_rooks_and_spread_over_the_pixel(s: int) -> None:
+    """Every one of the ``s^2`` columns and rows has one sample; no diagonal line of samples.
+
+    Before, ``s = 2, 12, 18, 30`` put all the samples on the pixel's diagonal.
+    """
+    m = s * s
+    offsets = sample_offsets(s)
+    assert offsets.shape == (m, 2)
+    assert np.all(np.abs(offsets) < 0.5)
+    cells = np.floor((offsets + 0.5) * m).astype(int)
+    assert np.array_equal(np.sort(cells[:, 0]), np.arange(m))
+    assert np.array_equal(np.sort(cells[:, 1]), np.arange(m))
+    if s == 1:
+        return
+    # not all on one line, and no two closer than 0.7 / s px on the torus (the per-pixel
+    # shifts wrap the pattern around the pixel); the densest packing is 1.07 / s
+    assert np.linalg.matrix_rank(offsets - offsets.mean(axis=0), tol=1e-9) == 2
+    d = np.abs(offsets[:, None, :] - offsets[None, :, :])
+    d = np.minimum(d, 1.0 - d)
+    dist = np.hypot(d[..., 0], d[..., 1]) + np.eye(m)
+    assert dist.min() * s >= 0.7
+
+
+def _half_pixel_area(u: int, v: int, normal: np.ndarray, offset: float) -> float:
+    """Exact area of ``{p : p . normal >= offset}`` within the unit pixel about ``(u, v)``."""
+    square = np.array(
+        [[u - 0.5, v - 0.5], [u + 0.5, v - 0.5], [u + 0.5, v + 0.5], [u - 0.5, v + 0.5]]
+    )
+    kept = []
+    for i in range(4):
+        a, b = square[i], square[(i + 1) % 4]
+        fa, fb = a @ normal - offset, b @ normal - offset
+        if fa >= 0:
+            kept.append(a)
+        if (fa >= 0) != (fb >= 0):
+            kept.append(a + (b - a) * fa / (fa - fb))
+    if len(kept) < 3:
+        return 0.0
+    x, y = np.array(kept).T
+    return float(0.5 * abs(x @ np.roll(y, 1) - y @ np.roll(x, 1)))
+
+
+@given(
+    s=st.integers(2, 32),
+    angle=st.floats(0.0, 2 * math.pi),
+    phase=st.floats(0.0, 1.0),
+)
+@settings(max_examples=25, deadline=None)
+def test_a_straight_edge_covers_each_pixel_by_its_exact_area(
+    s: int, angle: float, phase: float
+) -> None:
+    """An edge at any angle and sub-pixel position: per-pixel coverage within 1.25 / s of the
+    exact area, and the edge rendered within 0.4 / s px of its position along 12 px.
+
+    Measured (150 edges each): per pixel up to 0.94 / s (s = 4), offset up to 0.26 / s; the
+    old diagonal patterns (s = 12, 18, 30) were off by 0.3..0.5 per pixel, 0.05..0.09 px.
+    """
+    from vplan_cli.core.rendering import _coverage
+
+    w, side = 12, 1000.0
+    c, sn = math.cos(angle), math.sin(angle)
+    e1, e2 = np.array([c, sn]), np.array([-sn, c])
+    corner = np.array([w / 2, w / 2]) + phase * e1 - side / 2 * e2  # the edge x = 0
+    H = np.array([[side * c, -side * sn, corner[0]], [side * sn, side * c, corner[1]], [0, 0, 1.0]])
+    alpha, _ = _coverage(TagView(id=0, pattern=np.zeros((1, 1)), H=H, depth=1.0), 0, 0, w, w, s)
+    exact = np.array(
+        [[_half_pixel_area(u, v, e1, corner @ e1) for u in range(w)] for v in range(w)]
+    )
+    assert np.abs(alpha - exact).max() <= 1.25 / s
+    assert abs(alpha.sum() - exact.sum()) / w <= 0.4 / s
 
 
 def test_edges_along_the_sample_lattice_are_rendered_where_they_are() -> None:
