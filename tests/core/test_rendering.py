@@ -153,8 +153,9 @@ def _half_pixel_area(u: int, v: int, normal: np.ndarray, offset: float) -> float
 def test_a_straight_edge_covers_each_pixel_by_its_exact_area(
     s: int, angle: float, phase: float
 ) -> None:
-    """An edge at any angle and sub-pixel position: per-pixel coverage within 1.25 / s of the
-    exact area, and the edge rendered within 0.4 / s px of its position along 12 px.
+    """A straight edge at any angle and sub-pixel position is rendered by its exact area.
+
+    Per pixel within 1.25 / s of the exact area; along 12 px, within 0.4 / s px of its place.
 
     Measured (150 edges each): per pixel up to 0.94 / s (s = 4), offset up to 0.26 / s; the
     old diagonal patterns (s = 12, 18, 30) were off by 0.3..0.5 per pixel, 0.05..0.09 px.

@@ -204,9 +204,10 @@ def sample_generator(supersample: int) -> int:
 
     ``floor(0.618 s^2)`` (the golden ratio), else ``floor(0.38 s^2)`` (the historical
     choices, kept so that renders do not change), the first that is coprime to ``s^2`` and
-    whose lattice's shortest vector is at least ``MIN_SHORTEST / s``; otherwise the generator coprime to ``s^2`` with the longest
-    shortest vector (smallest on ties). Before, ``s = 12, 18, 30`` fell back to ``g = 1``:
-    all samples on the pixel's diagonal.
+    whose lattice's shortest vector is at least ``MIN_SHORTEST / s``; otherwise the
+    generator coprime to ``s^2`` with the longest shortest vector (smallest on ties).
+    Before, ``s = 12, 18, 30`` fell back to ``g = 1`` (all samples on the pixel's
+    diagonal) and ``s = 23, 24`` kept a poor lattice (shortest vector 0.62 / s).
     """
     m = supersample * supersample
     for g in (int(0.6180339887 * m), int(0.38 * m)):
