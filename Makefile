@@ -8,7 +8,7 @@ OUT    ?= out
 SCENE  ?= data/scenes/paper.json
 POINTS ?= 60
 
-.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording bench-pattern-fit bench-render clean
+.PHONY: setup test demo demo-workcell demo-inview figures schemas lint typecheck bench bench-sweep bench-accuracy bench-inview bench-noise bench-lens demo-lens bench-scaling bench-recording bench-pattern-fit bench-render bench-supersample clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -186,6 +186,9 @@ bench-recording: $(STAMP)  # about 3 minutes
 
 bench-lens: $(STAMP)
 	$(PY) benchmarks/bench_lens.py
+
+bench-supersample: $(STAMP)  # centre error of noise-free tags per supersample
+	$(PY) benchmarks/bench_supersample.py
 
 clean:
 	rm -rf $(VENV) $(OUT)
