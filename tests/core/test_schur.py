@@ -214,7 +214,10 @@ def test_structured_levenberg_marquardt_is_minpack(
         assert relative(w_ours, w_dense) < 1e-8  # the reprojected images
         if problem.rot_roles and sigma > 0:  # (without a rotation one stretch of M is free;
             # noise-free, both fit exactly, and a nearly degenerate draw leaves x loose)
-            assert relative(ours.x, dense.x) < 1e-7
+            # a least-squares minimum with a residual is fixed only to about eps cond(J)^2
+            # (the classic perturbation bound): both round there (measured up to 1.6e-7)
+            cond = scaled_condition(problem.jacobian(dense.x))
+            assert relative(ours.x, dense.x) < max(1e-7, 10 * np.finfo(float).eps * cond**2)
 
 
 @settings(CASES, max_examples=3)
