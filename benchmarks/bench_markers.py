@@ -18,12 +18,16 @@ Run: .venv/bin/python benchmarks/bench_markers.py [--seeds N] [--supersample S] 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from tests.images import clutter as clutter_image
 from vplan_cli import pipeline
 from vplan_cli.core.detection import detect_tags
 from vplan_cli.core.rendering import render_tags, sensor_image, tag_models, tag_views
@@ -143,18 +147,6 @@ def photos() -> None:
         )
 
 
-def _clutter(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """120 random dark, bright and grey rectangles: quads that are no tag."""
-    image = np.full((height, width), float(rng.uniform(60, 180)))
-    for _ in range(120):
-        centre = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
-        size = (float(rng.uniform(3, 80)), float(rng.uniform(3, 80)))
-        box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180)))).astype(np.int32)
-        grey = rng.choice([rng.uniform(0, 40), rng.uniform(200, 255), rng.uniform(0, 255)])
-        cv2.fillPoly(image, [box], float(grey))
-    return image
-
-
 def clutter_renders(scenes: int = 12) -> None:
     """False positives and recall on renders of 16 tilted tags over clutter, and clutter alone."""
     import math
@@ -203,7 +195,7 @@ def clutter_renders(scenes: int = 12) -> None:
                 render_tags(800, 600, views, 0.0, 4),
                 render_tags(800, 600, views, 255.0, 4),
             )
-            clutter = _clutter(rng, 800, 600)
+            clutter = clutter_image(rng, 800, 600)
             blur, noise = float(rng.uniform(0.5, 1.5)), float(rng.uniform(1, 4))
             grey = sensor_image(clutter * (bright - dark) / 255.0 + dark, blur, noise, rng)
             truth = {v.id: apply_homography(v.H, np.array([[5.0, 5.0]]))[0] for v in views}

@@ -47,3 +47,15 @@ def sampled_everywhere(
         window = image[v0:v1, u0:u1]
         image[v0:v1, u0:u1] = window * (1.0 - alpha.reshape(shape)) + value.reshape(shape)
     return image
+
+
+def clutter(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """A background of 120 random dark, bright and grey rectangles (quads that are no tag)."""
+    image = np.full((height, width), float(rng.uniform(60, 180)))
+    for _ in range(120):
+        centre = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
+        size = (float(rng.uniform(3, 80)), float(rng.uniform(3, 80)))
+        box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180)))).astype(np.int32)
+        grey = rng.choice([rng.uniform(0, 40), rng.uniform(200, 255), rng.uniform(0, 255)])
+        cv2.fillPoly(image, [box], float(grey))
+    return image

@@ -10,6 +10,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from tests.images import clutter as clutter_image
 from vplan_cli.core.detection import (
     Refinement,
     detect_tags,
@@ -187,20 +188,6 @@ def test_to_grey_takes_mono_bgr_and_bgra() -> None:
     assert to_grey(bgr[..., 1]).shape == (4, 4)
 
 
-def _clutter(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A background of 120 random dark, bright and grey rectangles (quads that are no tag)."""
-    import cv2
-
-    image = np.full((height, width), float(rng.uniform(60, 180)))
-    for _ in range(120):
-        centre = (float(rng.uniform(0, width)), float(rng.uniform(0, height)))
-        size = (float(rng.uniform(3, 80)), float(rng.uniform(3, 80)))
-        box = cv2.boxPoints((centre, size, float(rng.uniform(0, 180)))).astype(np.int32)
-        grey = rng.choice([rng.uniform(0, 40), rng.uniform(200, 255), rng.uniform(0, 255)])
-        cv2.fillPoly(image, [box], float(grey))
-    return image
-
-
 @given(seed=st.integers(0, 2**16))
 @settings(max_examples=3, deadline=None)
 @example(seed=0)
@@ -224,7 +211,7 @@ def test_no_false_positives_among_many_tilted_tags_on_clutter(seed: int) -> None
         tags.append(TagModel(id=int(tag_id), eTt=frame, size_m=float(rng.uniform(0.012, 0.045))))
     views = tag_views(K, CAMERA, np.eye(4), tags)
     dark, bright = render_tags(640, 480, views, 0.0, 4), render_tags(640, 480, views, 255.0, 4)
-    clutter = _clutter(rng, 640, 480)
+    clutter = clutter_image(rng, 640, 480)
     scene = clutter * (bright - dark) / 255.0 + dark
     blur, noise = float(rng.uniform(0.5, 1.5)), float(rng.uniform(1, 4))
     found = detect_tags(sensor_image(scene, blur, noise, rng))
