@@ -233,9 +233,14 @@ def conic_pencil(G: np.ndarray, samples: int = 36) -> list[np.ndarray]:
     badly estimated): each is judged by the reprojection of the rigid model it gives.
     """
     Vt = np.linalg.svd(_conic_constraints(G))[2]
+    return _definite_pencil(Vt[-1], Vt[-2], samples)
+
+
+def _definite_pencil(v1: np.ndarray, v2: np.ndarray, samples: int) -> list[np.ndarray]:
+    """The positive definite conics among ``samples`` of ``cos(a) v1 + sin(a) v2``."""
     out = []
     for a in np.linspace(0.0, 2 * np.pi, samples, endpoint=False):
-        omega = _symmetric(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2])
+        omega = _symmetric(np.cos(a) * v1 + np.sin(a) * v2)
         lam = np.linalg.eigvalsh(omega)
         if lam[0] > MIN_CONIC_EIGENVALUE * lam[-1] > 0:
             out.append(omega)
@@ -473,13 +478,7 @@ def _metric_conics(Mhat: dict[str, np.ndarray]) -> list[np.ndarray]:
         omega = _symmetric(v)
         if np.linalg.eigvalsh(omega)[0] > 0:
             out.append(omega)
-    if not out:
-        for a in np.linspace(0.0, 2 * np.pi, CONIC_SAMPLES, endpoint=False):
-            omega = _symmetric(np.cos(a) * Vt[-1] + np.sin(a) * Vt[-2])
-            lam = np.linalg.eigvalsh(omega)
-            if lam[0] > MIN_CONIC_EIGENVALUE * lam[-1] > 0:
-                out.append(omega)
-    return out
+    return out or _definite_pencil(Vt[-1], Vt[-2], CONIC_SAMPLES)
 
 
 def _cross_solve(x: np.ndarray, A: np.ndarray, c: np.ndarray) -> np.ndarray:
