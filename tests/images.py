@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from vplan_cli.core.lens import Lens
-from vplan_cli.core.rendering import TagView, _sampled, real_outline
+from vplan_cli.core.rendering import TagView, _sampled, pixel_box
 
 
 def imread(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
@@ -28,13 +28,10 @@ def sampled_everywhere(
     """
     image = np.full((height, width), grey)
     for view in sorted(views, key=lambda v: -v.depth):
-        outline = real_outline(view, lens)
-        u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
-        v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
-        u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
-        v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
-        if u1 <= u0 or v1 <= v0:
+        box = pixel_box(view, lens, width, height)
+        if box is None:
             continue
+        u0, v0, u1, v1 = box
         iu, iv = (a.ravel() for a in np.meshgrid(np.arange(u0, u1), np.arange(v0, v1)))
         centres = (iu.astype(float), iv.astype(float))
         Ju = None

@@ -423,6 +423,20 @@ def _coverage(
     return alpha, value
 
 
+def pixel_box(
+    view: TagView, lens: Lens | None, width: int, height: int
+) -> tuple[int, int, int, int] | None:
+    """The pixels ``[u0, u1) x [v0, v1)`` a tag can touch (1 px margin); None outside the image."""
+    outline = real_outline(view, lens)
+    u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
+    v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
+    u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
+    v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
+    if u1 <= u0 or v1 <= v0:
+        return None
+    return u0, v0, u1, v1
+
+
 def real_outline(view: TagView, lens: Lens | None, per_edge: int = 32) -> np.ndarray:
     """The tag's outline in real pixels.
 
@@ -457,13 +471,10 @@ def render_tags(
     light = np.ones((height, width))  # what still shows through the nearer tags
     image = np.zeros((height, width))
     for view in sorted(views, key=lambda v: -v.depth)[::-1]:  # near to far (ties: as before)
-        outline = real_outline(view, lens)
-        u0 = max(int(np.floor(outline[:, 0].min())) - 1, 0)
-        v0 = max(int(np.floor(outline[:, 1].min())) - 1, 0)
-        u1 = min(int(np.ceil(outline[:, 0].max())) + 2, width)
-        v1 = min(int(np.ceil(outline[:, 1].max())) + 2, height)
-        if u1 <= u0 or v1 <= v0:
+        box = pixel_box(view, lens, width, height)
+        if box is None:
             continue
+        u0, v0, u1, v1 = box
         through = light[v0:v1, u0:u1]
         alpha, value = _coverage(
             view, u0, v0, u1 - u0, v1 - v0, supersample, lens, wanted=through > 0
