@@ -29,6 +29,7 @@ from vplan_cli.core.refinement import (
     RefinementReport,
     RigidModel,
     _check_refinement_memory,
+    _image_rms,
     _least_squares,
     _Problem,
     _rms,
@@ -465,9 +466,7 @@ def refine_with_distortion(
         roles=problem.roles,
         initial_rms_px=initial_rms,
         final_rms_px=final_rms,
-        image_rms_px={
-            role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()
-        },
+        image_rms_px=_image_rms(final),
         evaluations=int(result.nfev),
         iterations=int(result.njev or 0),
         status=int(result.status),

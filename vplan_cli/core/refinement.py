@@ -797,6 +797,11 @@ def _rms(residuals: dict[str, np.ndarray]) -> float:
     return float(np.sqrt(np.mean(np.concatenate([(r**2).sum(axis=1) for r in residuals.values()]))))
 
 
+def _image_rms(residuals: dict[str, np.ndarray]) -> dict[str, float]:
+    """Each image's reprojection RMS (px), for :attr:`RefinementReport.image_rms_px`."""
+    return {role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in residuals.items()}
+
+
 # --------------------------------------------------------------------------- back to eq. (10)
 
 
@@ -1405,9 +1410,7 @@ def _refine(
         roles=problem.roles,
         initial_rms_px=initial_rms,
         final_rms_px=final_rms,
-        image_rms_px={
-            role: float(np.sqrt(np.mean((r**2).sum(axis=1)))) for role, r in final.items()
-        },
+        image_rms_px=_image_rms(final),
         evaluations=used,
         iterations=int(result.njev or 0),
         status=int(result.status),
