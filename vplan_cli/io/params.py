@@ -310,6 +310,7 @@ class Params(Model):
     def of(cls, rec: ProjectiveReconstruction) -> Params:
         """From the core's reconstruction."""
         T_inv = np.linalg.inv(rec.normalisation)
+        pixel_rotations = rec.pixel_rotations()
         T = rec.normalisation
 
         def cplx(eig: np.ndarray) -> list[list[float]]:
@@ -331,7 +332,7 @@ class Params(Model):
             fits={role: FitReport.of(fit) for role, fit in rec.fits.items()},
             rotations={
                 role: RotationReport(
-                    G0r=(T_inv @ est.G @ T).tolist(),
+                    G0r=pixel_rotations[role].tolist(),
                     g_bar=(T_inv @ est.g_bar).tolist(),
                     angle_deg=float(np.degrees(est.angle_rad)),
                     eigenvalues=cplx(est.eigenvalues),
