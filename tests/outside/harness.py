@@ -87,15 +87,11 @@ def snapshot(root: Path) -> dict[str, str]:
     return found
 
 
-def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
-    where = work / f"{index:04d}-{case.category}"
-    if where.exists():
-        subprocess.run(["chattr", "-R", "-i", str(where)], check=False, capture_output=True)
-        shutil.rmtree(where)
+def stage_case(case: Case, base: Path, where: Path) -> None:
+    """Lay out a case's input files (copied from ``base``) in ``where``, then its set-up."""
     where.mkdir(parents=True)
     for name, src in case.files.items():
-        s = base / src
-        d = where / name
+        s, d = base / src, where / name
         d.parent.mkdir(parents=True, exist_ok=True)
         if s.is_dir():
             shutil.copytree(s, d)
@@ -103,6 +99,14 @@ def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
             shutil.copy2(s, d)
     if case.setup is not None:
         case.setup(where)
+
+
+def run_case(case: Case, base: Path, work: Path, index: int) -> Outcome:
+    where = work / f"{index:04d}-{case.category}"
+    if where.exists():
+        subprocess.run(["chattr", "-R", "-i", str(where)], check=False, capture_output=True)
+        shutil.rmtree(where)
+    stage_case(case, base, where)
     before = snapshot(where)
     t0 = time.monotonic()
     proc = subprocess.Popen(

@@ -17,7 +17,7 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from tests.outside.harness import Case, build_base, field_cases, judge, snapshot
+from tests.outside.harness import Case, build_base, field_cases, judge, snapshot, stage_case
 from vplan_cli.cli.main import main as vplan
 
 
@@ -46,16 +46,7 @@ def main() -> int:
         for case in cases:
             if where.exists():
                 shutil.rmtree(where)
-            where.mkdir(parents=True)
-            for name, src in case.files.items():
-                s, d = base / src, where / name
-                d.parent.mkdir(parents=True, exist_ok=True)
-                if s.is_dir():
-                    shutil.copytree(s, d)
-                else:
-                    shutil.copy2(s, d)
-            if case.setup is not None:
-                case.setup(where)
+            stage_case(case, base, where)
             before = snapshot(where)
             err = io.StringIO()
             os.chdir(where)
