@@ -978,6 +978,9 @@ NUMBERS = [
 ]
 
 
+PLAN_5 = ["plan", "params.json", "--points", "5", "--out", "t.csv"]  # a 5-point plan
+
+
 def number_cases(base: Path) -> Iterator[Case]:
     for cmd in commands():
         for opt in cmd.numbers:
@@ -1002,51 +1005,31 @@ def number_cases(base: Path) -> Iterator[Case]:
     extra = [
         (
             "plan: --keep-in-view 0x0",
-            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "0x0"],
+            [*PLAN_5, "--keep-in-view", "0x0"],
         ),
         (
             "plan: --keep-in-view -5x10",
-            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "-5x10"],
+            [*PLAN_5, "--keep-in-view", "-5x10"],
         ),
         (
             "plan: --keep-in-view 1e9x1e9",
-            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "1e9x1e9"],
+            [*PLAN_5, "--keep-in-view", "1e9x1e9"],
         ),
         (
             "plan: --keep-in-view 99999999x99999999",
-            [
-                "plan",
-                "params.json",
-                "--points",
-                "5",
-                "--out",
-                "t.csv",
-                "--keep-in-view",
-                "99999999x99999999",
-            ],
+            [*PLAN_5, "--keep-in-view", "99999999x99999999"],
         ),
         (
             "plan: --keep-in-view nanxnan",
-            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "nanxnan"],
+            [*PLAN_5, "--keep-in-view", "nanxnan"],
         ),
         (
             "plan: --keep-in-view auto (no size)",
-            ["plan", "params.json", "--points", "5", "--out", "t.csv", "--keep-in-view", "auto"],
+            [*PLAN_5, "--keep-in-view", "auto"],
         ),
         (
             "plan: --margin 1e6",
-            [
-                "plan",
-                "params.json",
-                "--points",
-                "5",
-                "--out",
-                "t.csv",
-                "--keep-in-view",
-                "1280x1024",
-                "--margin",
-                "1e6",
-            ],
+            [*PLAN_5, "--keep-in-view", "1280x1024", "--margin", "1e6"],
         ),
     ]
     for name, argv in extra:
@@ -1265,7 +1248,7 @@ def number_cases(base: Path) -> Iterator[Case]:
             ["simulate", "scene.json", "--out", "out", "--hold", "2"],
         ),
         ("unknown command", ["frobnicate"]),
-        ("unknown option", ["plan", "params.json", "--points", "5", "--out", "t.csv", "--bogus"]),
+        ("unknown option", [*PLAN_5, "--bogus"]),
         ("missing --out", ["plan", "params.json", "--points", "5"]),
     ]:
         files = {
